@@ -1,0 +1,154 @@
+"""Named simulation scenarios: road, demand over time, bottleneck, camera, occluders.
+
+Times are seconds of the recording (t = 0 is the first frame); the traffic model starts
+``warmup_s`` earlier so the road is in a steady state when filming starts.
+
+``highway`` (the default) is the paper's setting: a 3+3-lane motorway filmed from 150 m. Towards
++x an accident 25 m past the view's right edge blocks the road from 5 s to 35 s and one lane
+until 45 s, while the demand rises to 1,800 veh/h/lane: a jam grows back through the view with
+stop-and-go, then discharges at capacity from 45 s and dissolves as the demand falls, so a
+150-second recording crosses free flow, congestion and back (free again by about 130 s).
+Towards -x the traffic stays free-flowing over a range of densities.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Bottleneck:
+    """An incident on ``direction`` at entry distance ``at_s`` (m): ``phases`` of (start_s, end_s, closed lanes).
+
+    Vehicles in a closed lane see a standing obstacle at ``at_s`` and must merge out of it; with
+    every lane closed the road is blocked and a jam grows upstream at jam density.
+    """
+
+    direction: int
+    at_s: float
+    phases: tuple[tuple[float, float, tuple[int, ...]], ...]
+
+    def closed_lanes(self, t: float) -> tuple[int, ...]:
+        for start, end, lanes in self.phases:
+            if start <= t < end:
+                return lanes
+        return ()
+
+
+@dataclass(frozen=True)
+class Tree:
+    """A tree canopy at road-frame (x, y) m with radius r m."""
+
+    x: float
+    y: float
+    r: float
+
+
+@dataclass(frozen=True)
+class Gantry:
+    """A sign gantry or footbridge across the whole road at road-frame x, ``width_m`` wide."""
+
+    x: float
+    width_m: float
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    altitude_m: float = 150.0
+    camera: str = "dji-mavic-3e"
+    lanes: int = 3
+    lane_m: float = 3.6
+    median_m: float = 3.0
+    shoulder_m: float = 3.0
+    road_m: float = 1400.0          # simulated length of each direction, centred on the view
+    warmup_s: float = 60.0
+    #: demand, veh/h for the whole direction: breakpoints (t_s, q) linearly interpolated
+    demand_pos: tuple[tuple[float, float], ...] = ((-60, 2700), (0, 2700), (12, 5400), (40, 5400), (55, 1500), (1e9, 1500))
+    demand_neg: tuple[tuple[float, float], ...] = ((-60, 1800), (40, 4200), (80, 3000), (1e9, 2400))
+    bottleneck: Bottleneck | None = None
+    class_mix: tuple[float, float, float, float] = (0.80, 0.09, 0.09, 0.02)
+    v0_car_kmh: float = 120.0
+    v0_truck_kmh: float = 88.0
+    min_headway_s: float = 0.8
+    # lane changing (MOBIL)
+    b_safe: float = 3.0
+    b_safe_mandatory: float = 5.0
+    lane_change_threshold: float = 0.25
+    keep_right_bias: float = 0.15
+    lane_change_think_s: float = 4.0
+    lane_change_cooldown_s: float = 5.0
+    merge_zone_m: float = 350.0
+    lateral_mps: float = 1.1
+    # flight
+    position_drift_m: float = 0.8
+    altitude_drift_m: float = 1.5
+    baro_noise_m: float = 0.35
+    yaw_drift_deg: float = 0.6
+    yaw_jitter_deg: float = 0.02
+    gimbal_wobble_deg: float = 0.15
+    road_bearing_deg: float = 70.0
+    home_lat: float = 35.1480
+    home_lon: float = 33.3400
+    home_msl_m: float = 160.0
+    flight_start_ns: int = 1_780_000_000 * 1_000_000_000  # 2026-05-28T20:26:40Z
+    # scene
+    trees: tuple[Tree, ...] = ()
+    gantries: tuple[Gantry, ...] = ()
+    noise_sigma: float = 3.0
+    sun_azimuth_deg: float = 135.0
+    sun_elevation_deg: float = 55.0
+
+    def demand_vph(self, direction: int, t: float) -> float:
+        pts = self.demand_pos if direction > 0 else self.demand_neg
+        ts, qs = zip(*pts)
+        return float(np.interp(t, ts, qs))
+
+    @property
+    def half_road_width_m(self) -> float:
+        return self.median_m / 2 + self.lanes * self.lane_m + self.shoulder_m
+
+
+def _roadside_trees(rng_seed: int, n: int, x_span: float, y_min: float, y_max: float, r=(3.0, 6.0)) -> tuple[Tree, ...]:
+    rng = np.random.default_rng(rng_seed)
+    xs = np.sort(rng.uniform(-x_span, x_span, n))
+    side = rng.choice([-1, 1], n)
+    return tuple(Tree(float(x), float(s * rng.uniform(y_min, y_max)), float(rng.uniform(*r))) for x, s in zip(xs, side))
+
+
+#: an accident 25-30 m past the view's right edge: the road is blocked, then one lane reopens, then all
+_BASE_BN = Bottleneck(direction=1, at_s=700.0 + 130.0, phases=((5.0, 35.0, (1, 2, 3)), (35.0, 45.0, (1, 2))))
+
+SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
+    Scenario(
+        "highway", "3+3-lane motorway at 150 m: free flow, a queue from an incident downstream, stop-and-go, recovery",
+        bottleneck=_BASE_BN,
+        trees=_roadside_trees(11, 10, 110, 16.0, 24.0) + (Tree(-35.0, -15.5, 4.5),),
+        gantries=(Gantry(-60.0, 1.6),)),
+    Scenario(
+        "low-altitude", "the highway scenario filmed from 80 m (a short stretch, big vehicles)",
+        altitude_m=80.0, bottleneck=replace(_BASE_BN, at_s=700.0 + 70.0),
+        trees=_roadside_trees(12, 4, 60, 16.0, 22.0)),
+    Scenario(
+        "high-altitude", "the highway scenario filmed from 250 m (a long stretch, small vehicles)",
+        altitude_m=250.0, bottleneck=replace(_BASE_BN, at_s=700.0 + 200.0),
+        trees=_roadside_trees(13, 16, 190, 16.0, 26.0), gantries=(Gantry(-120.0, 1.6),)),
+    Scenario(
+        "occlusion", "the highway at 150 m under heavy occlusion: trees over the lanes and a footbridge",
+        bottleneck=_BASE_BN,
+        trees=_roadside_trees(14, 14, 100, 9.0, 16.0, r=(4.0, 7.5)) + (Tree(30.0, 6.0, 5.5), Tree(-20.0, -7.0, 5.0)),
+        gantries=(Gantry(-60.0, 1.6), Gantry(55.0, 9.0))),
+)}
+
+DEFAULT = "highway"
+
+
+def get(name: str) -> Scenario:
+    """The scenario called ``name``; ValueError listing the known ones otherwise."""
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}") from None

@@ -1,0 +1,202 @@
+"""``harpy simulate``: a scenario rendered, encoded and logged as a Harpy MCAP, with its truth.
+
+Same arguments, same bytes: every random draw comes from generators seeded by ``seed`` (one
+stream per subsystem), time comes from the scenario's flight clock, and the encoder runs with
+a fixed thread count.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import sys
+import time as _time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from schemas import foxglove, mavlink, topics, truth
+from streams.errors import BadInput
+from streams.video import EncoderConfig, H264Encoder
+from streams.writer import LogWriter
+
+from .. import __version__
+from .camera import Flight
+from .render import Renderer, Scene, VehicleView
+from .scenario import get
+from .telemetry import FAST_HZ, SLOW_HZ, TelemetryModel
+from .traffic import Traffic
+
+TRUTH_MARGIN_M = 30.0  # truth covers vehicles this far beyond the frame's edges, too
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    scenario: str = "highway"
+    duration_s: float = 150.0
+    seed: int = 0
+    fps: float = 30.0
+    width: int = 1920
+    height: int = 1080
+    altitude_m: float | None = None
+    crf: int = 23
+
+    def check(self) -> None:
+        if not 0 < self.duration_s <= 4 * 3600:
+            raise BadInput(f"--duration must be in (0, 14400] s, got {self.duration_s}")
+        if not 1 <= self.fps <= 120:
+            raise BadInput(f"--fps must be in [1, 120], got {self.fps}")
+        if self.width < 64 or self.height < 64 or self.width % 2 or self.height % 2:
+            raise BadInput(f"--resolution must be even and at least 64x64, got {self.width}x{self.height}")
+        if self.altitude_m is not None and not 20 <= self.altitude_m <= 1000:
+            raise BadInput(f"--altitude must be in [20, 1000] m, got {self.altitude_m}")
+        get(self.scenario)
+
+
+class _Interp:
+    """Traffic state interpolated between the model's 0.1 s steps."""
+
+    def __init__(self, traffic: Traffic):
+        self.tr = traffic
+        self.prev = self._snap()
+        traffic.step()
+        self.cur = self._snap()
+
+    def _snap(self):
+        v = self.tr.veh
+        return self.tr.t, v.select(np.ones(len(v), bool))
+
+    def at(self, t: float):
+        while self.cur[0] < t - 1e-9:
+            self.prev = self.cur
+            self.tr.step()
+            self.cur = self._snap()
+        (t0, a), (t1, b) = self.prev, self.cur
+        w = 0.0 if t1 <= t0 else min(1.0, max(0.0, (t - t0) / (t1 - t0)))
+        # vehicles present at both steps (ids ascending in both)
+        ia = np.searchsorted(a.id, b.id)
+        ok = (ia < len(a.id)) & (a.id[np.minimum(ia, len(a.id) - 1)] == b.id)
+        cur = b.select(ok)
+        pa = a.select(ia[ok])
+        cur.s = pa.s + w * (cur.s - pa.s)
+        cur.y = pa.y + w * (cur.y - pa.y)
+        cur.v = pa.v + w * (cur.v - pa.v)
+        cur.heading = pa.heading + w * (cur.heading - pa.heading)
+        return cur
+
+
+def simulate(out: str | Path, cfg: SimConfig, progress: bool | None = None) -> dict:
+    """Write the simulated log to ``out``; returns a summary (frames, vehicles, seconds)."""
+    cfg.check()
+    sc = get(cfg.scenario)
+    W, H = cfg.width, cfg.height
+    flight = Flight(sc, cfg.seed, W, H, cfg.altitude_m)
+    traffic = Traffic(sc, cfg.seed)
+    traffic.warm_up()
+    interp = _Interp(traffic)
+    half_w, half_h = flight.ground_half_extent()
+    gsd = 2 * half_w / W
+    scene = Scene(sc, cfg.seed, half_w, half_h, gsd)
+    renderer = Renderer(scene, flight.K, W, H, cfg.seed, sc.noise_sigma)
+    tele = TelemetryModel(sc, flight.camera, W, H, sc.flight_start_ns)
+    packer = mavlink.Packer(src_system=1, src_component=1)
+    gimbal_packer = mavlink.Packer(src_system=1, src_component=154)  # MAV_COMP_ID_GIMBAL
+    camera_packer = mavlink.Packer(src_system=1, src_component=100)  # MAV_COMP_ID_CAMERA
+    encoder = H264Encoder(EncoderConfig(fps=cfg.fps, width=W, height=H, crf=cfg.crf))
+    t0 = sc.flight_start_ns
+    n_frames = int(np.floor(cfg.duration_s * cfg.fps + 1e-9))
+    frame_ns = [int(round(k * 1e9 / cfg.fps)) for k in range(n_frames)]
+    tele_start = -1.0
+    tele_end = cfg.duration_s + 0.5
+    fast_t = [tele_start + j / FAST_HZ for j in range(int((tele_end - tele_start) * FAST_HZ) + 1)]
+    slow_t = [tele_start + j / SLOW_HZ for j in range(int((tele_end - tele_start) * SLOW_HZ) + 1)]
+    # events in time order: (t_ns, kind order, index)
+    events = [(int(round(t * 1e9)), 0, j) for j, t in enumerate(slow_t)]
+    events += [(int(round(t * 1e9)), 1, j) for j, t in enumerate(fast_t)]
+    events += [(tn, 2, k) for k, tn in enumerate(frame_ns)]
+    events.sort()
+
+    w = LogWriter(out)
+    try:
+        w.add_protobuf_channel(topics.VIDEO, topics.SCHEMA_VIDEO)
+        w.add_protobuf_channel(topics.CALIBRATION, topics.SCHEMA_CALIBRATION)
+        w.add_json_channel(topics.TRUTH, topics.SCHEMA_TRUTH, truth.SCHEMA_BYTES)
+        for name in ("HEARTBEAT", "SYSTEM_TIME", "CAMERA_INFORMATION", "GLOBAL_POSITION_INT", "ATTITUDE",
+                     "GIMBAL_DEVICE_ATTITUDE_STATUS"):
+            w.add_json_channel(topics.mavlink_topic(name), topics.mavlink_schema(name), mavlink.schema_bytes(name))
+        w.metadata(topics.META_LOG, {"format_version": topics.LOG_FORMAT_VERSION,
+                                     "flight_start_ns": str(t0), "clock": "simulated flight clock (UTC ns)"})
+        w.metadata(topics.META_SOURCE, {
+            "kind": "simulate", "harpy_version": __version__, "scenario": cfg.scenario,
+            "description": sc.description, "seed": str(cfg.seed), "duration_s": repr(cfg.duration_s),
+            "fps": repr(cfg.fps), "resolution": f"{W}x{H}", "altitude_m": repr(flight.altitude_m),
+            "camera": sc.camera, "encoder": f"libx264 crf={cfg.crf} preset=veryfast bf=0 threads=2"})
+        pending: list = []  # (log_time, order, topic, bytes): written once the video has caught up
+        seq = 0
+
+        def queue(t_ns: int, topic: str, data: bytes):
+            nonlocal seq
+            heapq.heappush(pending, (t0 + t_ns, seq, topic, data))
+            seq += 1
+
+        def drain(upto: int | None):
+            while pending and (upto is None or pending[0][0] <= upto):
+                lt, _, topic, data = heapq.heappop(pending)
+                w.write(topic, lt, data)
+
+        def put_video(packets):
+            for k, data in packets:
+                tn = frame_ns[k]
+                queue(tn, topics.VIDEO, foxglove.VideoPacket(t_ns=t0 + tn, data=data).encode())
+                drain(t0 + tn)
+
+        calib = foxglove.Calibration(t_ns=0, width=W, height=H, fx=flight.fx, fy=flight.fy, cx=flight.cx, cy=flight.cy)
+        vehicles_seen: set[int] = set()
+        clock = _time.monotonic()
+        show = sys.stderr.isatty() if progress is None else progress
+        for t_ns, kind, j in events:
+            t = t_ns / 1e9
+            pose = flight.at(t)
+            if kind == 0:
+                for msg in tele.slow(t):
+                    p = camera_packer if msg.get_type() == "CAMERA_INFORMATION" else packer
+                    name, rec = p.record(p.pack(msg))
+                    queue(t_ns, topics.mavlink_topic(name), mavlink.encode(rec))
+                c = foxglove.Calibration(**{**calib.__dict__, "t_ns": t0 + t_ns})
+                queue(t_ns, topics.CALIBRATION, c.encode())
+            elif kind == 1:
+                baro = flight.baro_altitude(pose.z)
+                for msg in tele.fast(t, pose, baro):
+                    p = gimbal_packer if msg.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS" else packer
+                    name, rec = p.record(p.pack(msg))
+                    queue(t_ns, topics.mavlink_topic(name), mavlink.encode(rec))
+            else:
+                veh = interp.at(t)
+                x = traffic.x_of(veh.s, veh.dirn)
+                y = traffic.lane_y(veh.y, veh.dirn)
+                near = np.abs(x - pose.x) <= half_w * 1.1 + TRUTH_MARGIN_M
+                v = veh.select(near)
+                x, y = x[near], y[near]
+                yaw = np.where(v.dirn > 0, v.heading, np.pi + v.heading)
+                img, boxes, visible = renderer.render(
+                    pose, VehicleView(x, y, yaw, v.length, v.width, v.height, v.cls, v.colour), t)
+                tf = truth.TruthFrame(
+                    t_ns=t0 + t_ns, frame=j, id=v.id, cls=v.cls, length_m=v.length, width_m=v.width, x_m=x, y_m=y,
+                    speed_mps=v.v, direction=v.dirn, lane=v.lane, visible=visible, box_px=boxes)
+                vehicles_seen.update(int(i) for i in v.id[visible > 0])
+                queue(t_ns, topics.TRUTH, tf.encode())
+                put_video(encoder.encode(img, j))
+                if show and (j % 30 == 0 or j == n_frames - 1):
+                    rate = (j + 1) / max(1e-6, _time.monotonic() - clock)
+                    print(f"\rsimulate: frame {j + 1}/{n_frames} ({rate:.1f} fps)", end="", file=sys.stderr)
+        put_video(encoder.flush())
+        drain(None)
+        if show:
+            print(file=sys.stderr)
+        w.finish()
+    except BaseException:
+        w.abort()
+        raise
+    return {"frames": n_frames, "vehicles_seen": len(vehicles_seen),
+            "render_s": round(_time.monotonic() - clock, 3), "path": str(out)}

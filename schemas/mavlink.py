@@ -1,0 +1,146 @@
+"""MAVLink messages as JSON channels, with JSON schemas derived from pymavlink's definitions.
+
+Each MAVLink message type gets its own channel ``/mavlink/<NAME>`` whose JSON schema is built
+from the dialect's own field list: names, C types, array lengths, units and enums. A record
+holds the fields in definition order, plus ``_sysid``/``_compid``/``_seq`` from the packet
+header (MAVLink field names never start with ``_``). Float NaN, which MAVLink uses for
+"unknown", becomes ``null``.
+
+>>> m = dialect().MAVLink_attitude_message(1000, 0.01, -0.02, 1.5, 0.0, 0.0, 0.0)
+>>> rec = to_record(m)
+>>> rec["time_boot_ms"], round(rec["yaw"], 3)
+(1000, 1.5)
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from functools import lru_cache
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import ardupilotmega as _dialect  # noqa: E402
+
+_INT_RANGES = {
+    "int8_t": (-(2**7), 2**7 - 1), "uint8_t": (0, 2**8 - 1),
+    "int16_t": (-(2**15), 2**15 - 1), "uint16_t": (0, 2**16 - 1),
+    "int32_t": (-(2**31), 2**31 - 1), "uint32_t": (0, 2**32 - 1),
+    "int64_t": (-(2**63), 2**63 - 1), "uint64_t": (0, 2**64 - 1),
+    "uint8_t_mavlink_version": (0, 2**8 - 1),
+}
+
+
+def dialect():
+    """The pymavlink dialect Harpy reads and writes (ardupilotmega, which includes common)."""
+    return _dialect
+
+
+@lru_cache(maxsize=None)
+def message_class(name: str):
+    """pymavlink class of message ``name`` (e.g. ``"GLOBAL_POSITION_INT"``); KeyError if unknown."""
+    for cls in _dialect.mavlink_map.values():
+        if cls.msgname == name:
+            return cls
+    raise KeyError(f"unknown MAVLink message {name!r}")
+
+
+def _field_schema(cls, field: str, ctype: str, length: int) -> dict:
+    if ctype == "char":
+        s: dict = {"type": "string", "maxLength": length or 1}
+    elif ctype in ("float", "double"):
+        s = {"type": ["number", "null"]}
+    else:
+        lo, hi = _INT_RANGES[ctype]
+        s = {"type": "integer", "minimum": lo, "maximum": hi}
+    if length and ctype != "char":
+        s = {"type": "array", "items": s, "minItems": length, "maxItems": length}
+    s["x-mavlink-type"] = ctype + (f"[{length}]" if length else "")
+    unit = cls.fieldunits_by_name.get(field)
+    if unit:
+        s["x-unit"] = unit
+        s["description"] = f"unit: {unit}"
+    enum = cls.fieldenums_by_name.get(field)
+    if enum:
+        s["x-enum"] = enum
+    return s
+
+
+@lru_cache(maxsize=None)
+def json_schema(name: str) -> dict:
+    """JSON schema of the records of MAVLink message ``name``, derived from the dialect."""
+    cls = message_class(name)
+    props = {}
+    for field, ctype, length in zip(cls.fieldnames, cls.fieldtypes, cls.array_lengths):
+        props[field] = _field_schema(cls, field, ctype, length)
+    for key, desc in (("_sysid", "MAVLink source system id"), ("_compid", "MAVLink source component id"),
+                      ("_seq", "MAVLink packet sequence number")):
+        props[key] = {"type": "integer", "minimum": 0, "maximum": 255, "description": desc}
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": f"mavlink.{name}",
+        "description": f"MAVLink message {name} (id {cls.id}), fields in definition order",
+        "type": "object",
+        "properties": props,
+        "required": list(cls.fieldnames),
+    }
+
+
+def schema_bytes(name: str) -> bytes:
+    """The JSON schema of ``name`` as the bytes registered in MCAP (stable key order)."""
+    return json.dumps(json_schema(name), separators=(",", ":")).encode()
+
+
+def _jsonable(v, ctype: str):
+    if isinstance(v, float):
+        return None if math.isnan(v) or math.isinf(v) else v
+    if isinstance(v, (bytes, bytearray)):
+        if ctype == "char":
+            return bytes(v).split(b"\0", 1)[0].decode("utf-8", "replace")
+        return list(v)
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x, ctype) for x in v]
+    return v
+
+
+def to_record(msg) -> dict:
+    """A decoded pymavlink message as a JSON-ready dict, fields in definition order."""
+    rec = {}
+    for field, ctype in zip(msg.fieldnames, msg.fieldtypes):
+        rec[field] = _jsonable(getattr(msg, field), ctype)
+    header = msg.get_header()
+    rec["_sysid"] = int(header.srcSystem)
+    rec["_compid"] = int(header.srcComponent)
+    rec["_seq"] = int(header.seq)
+    return rec
+
+
+def encode(record: dict) -> bytes:
+    """Bytes of one record on its channel (compact JSON, the record's own key order)."""
+    return json.dumps(record, separators=(",", ":"), allow_nan=False).encode()
+
+
+def decode(raw: bytes) -> dict:
+    """One record back from its channel bytes."""
+    return json.loads(raw)
+
+
+class Packer:
+    """Builds MAVLink packets and their canonical records, as an autopilot would send them.
+
+    ``pack(msg)`` returns the wire bytes; ``record(wire)`` decodes them back, so the record
+    carries exactly what a ground station would read (float32 rounding included), whether it
+    came from the simulator or from a tlog.
+    """
+
+    def __init__(self, src_system: int = 1, src_component: int = 1):
+        self._mav = _dialect.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
+        self._mav.robust_parsing = False
+        self._parser = _dialect.MAVLink(None)
+
+    def pack(self, msg) -> bytes:
+        return msg.pack(self._mav)
+
+    def record(self, wire: bytes) -> tuple[str, dict]:
+        msg = self._parser.decode(bytearray(wire))
+        return msg.get_type(), to_record(msg)

@@ -1,0 +1,111 @@
+"""``/truth/vehicles``: the simulator's ground truth, one message per video frame.
+
+A message is a struct of arrays (one entry per vehicle in or near the view), so a frame with
+a hundred vehicles decodes straight into numpy columns.
+
+Coordinates: the *road frame* is a ground plane in metres, ``x_m`` along the road (increasing
+to the right of the first frame), ``y_m`` across it (increasing to the top of the first frame),
+origin below the drone's hover point. ``direction`` is +1 for vehicles driving towards +x and
+-1 for the others; ``lane`` counts from 1 = the rightmost lane in the direction of travel.
+``box_px`` is the axis-aligned box (x0, y0, x1, y1) of the whole vehicle body in the image,
+clipped to the image; ``visible`` is the fraction of the vehicle's roof that the camera sees
+(0 under a tree or out of the frame, 1 in the open).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+CLASSES = ("car", "van", "truck", "bus")
+
+_COLUMNS: dict[str, tuple[str, str]] = {
+    # name: (numpy dtype, description with unit)
+    "id": ("int64", "vehicle id, unique within the log"),
+    "cls": ("int8", "class index into CLASSES (car, van, truck, bus)"),
+    "length_m": ("float64", "vehicle length, m"),
+    "width_m": ("float64", "vehicle width, m"),
+    "x_m": ("float64", "centre along the road, m (road frame)"),
+    "y_m": ("float64", "centre across the road, m (road frame)"),
+    "speed_mps": ("float64", "speed along the road, m/s, >= 0"),
+    "direction": ("int8", "+1 towards +x, -1 towards -x"),
+    "lane": ("int8", "lane the vehicle drives in or changes to, 1 = rightmost"),
+    "visible": ("float64", "visible fraction of the roof, 0..1"),
+}
+
+SCHEMA = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "harpy.TruthVehicles",
+    "description": "Simulator ground truth for one video frame, struct of arrays (one entry per vehicle).",
+    "type": "object",
+    "properties": {
+        "t_ns": {"type": "integer", "description": "time of the frame on the flight clock, ns"},
+        "frame": {"type": "integer", "description": "index of the video frame, from 0"},
+        **{k: {"type": "array", "items": {"type": "integer" if d.startswith("int") else "number"}, "description": desc}
+           for k, (d, desc) in _COLUMNS.items()},
+        "box_px": {"type": "array", "items": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4},
+                   "description": "box in pixels (x0, y0, x1, y1), clipped to the image"},
+    },
+    "required": ["t_ns", "frame", *_COLUMNS, "box_px"],
+}
+
+SCHEMA_BYTES = json.dumps(SCHEMA, separators=(",", ":")).encode()
+
+
+@dataclass(frozen=True, eq=False)
+class TruthFrame:
+    """Ground truth of one frame. Every column has one entry per vehicle; ``box_px`` is (N, 4)."""
+
+    t_ns: int
+    frame: int
+    id: np.ndarray
+    cls: np.ndarray
+    length_m: np.ndarray
+    width_m: np.ndarray
+    x_m: np.ndarray
+    y_m: np.ndarray
+    speed_mps: np.ndarray
+    direction: np.ndarray
+    lane: np.ndarray
+    visible: np.ndarray
+    box_px: np.ndarray
+
+    def __post_init__(self):
+        n = len(self.id)
+        for name, (dtype, _) in _COLUMNS.items():
+            arr = np.asarray(getattr(self, name), dtype=dtype)
+            if arr.shape != (n,):
+                raise ValueError(f"truth column {name}: expected shape ({n},), got {arr.shape}")
+            object.__setattr__(self, name, arr)
+        box = np.asarray(self.box_px, dtype=np.float64).reshape(-1, 4) if n else np.zeros((0, 4))
+        if box.shape != (n, 4):
+            raise ValueError(f"truth box_px: expected shape ({n}, 4), got {box.shape}")
+        object.__setattr__(self, "box_px", box)
+
+    def __len__(self) -> int:
+        return len(self.id)
+
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, TruthFrame):
+            return NotImplemented
+        return all(np.array_equal(getattr(self, f.name), getattr(other, f.name)) for f in fields(self))
+
+    def encode(self) -> bytes:
+        """Compact JSON; floats rounded to the millimetre (positions) or 1e-4 (others)."""
+        d: dict = {"t_ns": int(self.t_ns), "frame": int(self.frame)}
+        for name, (dtype, _) in _COLUMNS.items():
+            arr = getattr(self, name)
+            if dtype.startswith("int"):
+                d[name] = [int(v) for v in arr]
+            else:
+                nd = 3 if name.endswith("_m") else 4
+                d[name] = [round(float(v), nd) for v in arr]
+        d["box_px"] = [[round(float(v), 2) for v in row] for row in self.box_px]
+        return json.dumps(d, separators=(",", ":")).encode()
+
+    @classmethod
+    def decode(cls, raw: bytes) -> "TruthFrame":
+        d = json.loads(raw)
+        return cls(t_ns=d["t_ns"], frame=d["frame"], box_px=d["box_px"], **{k: d[k] for k in _COLUMNS})
