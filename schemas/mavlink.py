@@ -71,8 +71,10 @@ def json_schema(name: str) -> dict:
     """JSON schema of the records of MAVLink message ``name``, derived from the dialect."""
     cls = message_class(name)
     props = {}
-    for field, ctype, length in zip(cls.fieldnames, cls.fieldtypes, cls.array_lengths):
-        props[field] = _field_schema(cls, field, ctype, length)
+    # array_lengths follows the wire order (ordered_fieldnames), fieldtypes the definition order
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+    for field, ctype in zip(cls.fieldnames, cls.fieldtypes):
+        props[field] = _field_schema(cls, field, ctype, lengths[field])
     for key, desc in (("_sysid", "MAVLink source system id"), ("_compid", "MAVLink source component id"),
                       ("_seq", "MAVLink packet sequence number")):
         props[key] = {"type": "integer", "minimum": 0, "maximum": 255, "description": desc}

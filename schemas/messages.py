@@ -66,4 +66,33 @@ class TableRows:
     def __eq__(self, other) -> bool:
         if not isinstance(other, TableRows) or self.table != other.table or list(self.columns) != list(other.columns):
             return False
-        return all(np.array_equal(np.asarray(self.columns[k]), np.asarray(other.columns[k])) for k in self.columns)
+        return all(_same(np.asarray(self.columns[k]), np.asarray(other.columns[k])) for k in self.columns)
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    """Exact equality of two columns, NaN equal to NaN."""
+    if a.dtype.kind == "f" and b.dtype.kind == "f":
+        return np.array_equal(a, b, equal_nan=True)
+    return np.array_equal(a, b)
+
+
+@dataclass(frozen=True, eq=False)
+class VehicleSamples:
+    """Positions of vehicles at one instant (truth or tracks), struct of arrays.
+
+    ``x_m`` is along the road (ground frame), ``direction`` +1/-1, ``lane`` 1 = rightmost (0 = unknown).
+    """
+
+    t_ns: int
+    id: np.ndarray
+    x_m: np.ndarray
+    direction: np.ndarray
+    lane: np.ndarray
+
+    def __post_init__(self):
+        n = len(self.id)
+        for name, dtype in (("id", np.int64), ("x_m", np.float64), ("direction", np.int8), ("lane", np.int8)):
+            arr = np.asarray(getattr(self, name), dtype=dtype)
+            if arr.shape != (n,):
+                raise ValueError(f"vehicle samples {name}: expected shape ({n},), got {arr.shape}")
+            object.__setattr__(self, name, arr)

@@ -28,10 +28,13 @@ class LogWriter:
     """Writes one MCAP file. Register channels first, then write messages in log-time order.
 
     ``chunk_size`` bounds the bytes buffered before a chunk is written (memory stays flat);
-    ``compression`` is ``"zstd"`` (default), ``"lz4"`` or ``"none"``.
+    ``chunk_span_s`` closes a chunk once it covers that much log time, so a log cut short (a
+    killed writer, a truncated copy) loses at most about that much; ``compression`` is
+    ``"zstd"`` (default), ``"lz4"`` or ``"none"``.
     """
 
-    def __init__(self, path: str | os.PathLike, chunk_size: int = 1 << 20, compression: str = "zstd"):
+    def __init__(self, path: str | os.PathLike, chunk_size: int = 1 << 20, compression: str = "zstd",
+                 chunk_span_s: float = 1.0):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = self.path.with_name(f".{self.path.name}.partial")
@@ -43,6 +46,8 @@ class LogWriter:
         self._channels: dict[str, int] = {}
         self._seq: dict[str, int] = {}
         self._done = False
+        self._span_ns = int(chunk_span_s * 1e9)
+        self._chunk_start: int | None = None
 
     def _schema(self, name: str, encoding: str, data: bytes) -> int:
         if name not in self._schemas:
@@ -74,6 +79,11 @@ class LogWriter:
         """Write one message; ``log_time``/``publish_time`` are ns on the source clock."""
         seq = self._seq[topic]
         self._seq[topic] = seq + 1
+        if self._chunk_start is None:
+            self._chunk_start = int(log_time)
+        elif int(log_time) - self._chunk_start >= self._span_ns:
+            self._writer.flush()
+            self._chunk_start = int(log_time)
         self._writer.add_message(
             channel_id=self._channels[topic], log_time=int(log_time), data=data,
             publish_time=int(log_time if publish_time is None else publish_time), sequence=seq)

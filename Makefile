@@ -1,0 +1,30 @@
+# Harpy — the two commands of the README are `make demo` and `make test`.
+# Each creates .venv with the Python 3.11 found on the machine and installs the project into it.
+
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: demo test bench golden lint clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/harpy demo -o demo
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python -m bench.run
+
+golden: $(STAMP)
+	$(BIN)/python -m harpy.sim.recordings
+
+clean:
+	rm -rf $(VENV) demo .pytest_cache

@@ -1,0 +1,18 @@
+"""Stateless: ``/truth/vehicles`` messages become :class:`~schemas.messages.VehicleSamples`.
+
+Other messages pass through unchanged.
+"""
+
+from __future__ import annotations
+
+from schemas import topics
+from schemas.messages import VehicleSamples
+from schemas.truth import TruthFrame
+
+
+def truth_samples(msg) -> list:
+    """One LogMessage in; its vehicle samples out if it is a truth frame, else the message itself."""
+    if msg.topic != topics.TRUTH:
+        return [msg]
+    tf = TruthFrame.decode(msg.data)
+    return [msg, VehicleSamples(t_ns=tf.t_ns, id=tf.id, x_m=tf.x_m, direction=tf.direction, lane=tf.lane)]

@@ -1,0 +1,211 @@
+"""Stateful: Edie's generalised definitions of flow, density and speed over space-time windows.
+
+For a window of road length L and duration T (area A = L T), Edie (1963) defines
+
+* flow ``q = (total distance travelled in the window) / A``,
+* density ``k = (total time spent in the window) / A``,
+* space-mean speed ``v = q / k``,
+
+which count every part of every trajectory inside the window, partial ones included. The
+windows tile the road stretch ``x_range_m`` in cells of ``cell_m`` and time in windows of
+``window_s``, per direction and per lane (lane 0 = all lanes of a direction together).
+
+Trajectories arrive as :class:`~schemas.messages.VehicleSamples`; consecutive samples of a
+vehicle are joined by a straight segment when they are at most ``max_gap_s`` apart (a longer
+gap is a vehicle that left and came back), and each segment is split exactly at cell and
+window borders. A window is emitted once every sample that could still fall into it has
+arrived (its end plus ``max_gap_s``); every (direction, lane) seen so far gets a row, empty
+windows included (zero flow is an observation). State stays bounded: per vehicle the last sample
+(evicted ``max_gap_s`` after it), per open window its sums.
+
+>>> cfg = Config(x_range_m=(0.0, 100.0), window_s=10.0)
+>>> logic = cfg.build(None)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from schemas.messages import TableRows, VehicleSamples
+
+TABLE = "windows"
+_NS = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class Config:
+    """``x_range_m``: (x0, x1) stretch of road observed, m; ``cell_m``: cell length (None: the whole
+    stretch, one cell); ``window_s``: window duration, s; ``max_gap_s``: longest gap between two
+    samples of a vehicle that is still bridged; ``origin_ns``: window alignment (None: first sample);
+    ``table``: name of the output table."""
+
+    x_range_m: tuple[float, float]
+    cell_m: float | None = None
+    window_s: float = 30.0
+    max_gap_s: float = 1.0
+    origin_ns: int | None = None
+    table: str = TABLE
+
+    def __post_init__(self):
+        x0, x1 = self.x_range_m
+        if not x1 > x0:
+            raise ValueError(f"x_range_m must be increasing, got {self.x_range_m}")
+        if self.window_s <= 0 or self.max_gap_s <= 0 or (self.cell_m is not None and self.cell_m <= 0):
+            raise ValueError("window_s, max_gap_s and cell_m must be positive")
+
+    @property
+    def n_cells(self) -> int:
+        x0, x1 = self.x_range_m
+        return 1 if self.cell_m is None else max(1, int(np.ceil((x1 - x0) / self.cell_m - 1e-9)))
+
+    def build(self, state: "State | None") -> "Logic":
+        return Logic(self, state if state is not None else State())
+
+
+@dataclass
+class State:
+    """Snapshot: window origin, watermark, last sample per vehicle, sums per open window."""
+
+    origin_ns: int | None = None
+    watermark_ns: int | None = None
+    last: dict[int, tuple[int, float, int, int]] = field(default_factory=dict)  # id -> (t_ns, x, dir, lane)
+    sums: dict[tuple[int, int, int, int], list] = field(default_factory=dict)  # (win, dir, lane, cell) -> [m, s]
+    ids: dict[tuple[int, int, int, int], set] = field(default_factory=dict)
+    first_ns: int | None = None
+    next_win: int = 0                     # first window not yet emitted
+    groups: set = field(default_factory=set)  # (direction, lane) seen so far, lane 0 included
+    late_pieces: int = 0                  # pieces of segments that fell into windows already emitted
+
+
+class Logic:
+    def __init__(self, cfg: Config, state: State):
+        self.cfg, self.st = cfg, state
+        x0, x1 = cfg.x_range_m
+        self._edges = np.linspace(x0, x1, cfg.n_cells + 1) if cfg.cell_m is None else \
+            np.minimum(x0 + cfg.cell_m * np.arange(cfg.n_cells + 1), x1)
+        self._win_ns = int(round(cfg.window_s * _NS))
+
+    def snapshot(self) -> State:
+        import copy
+
+        return copy.deepcopy(self.st)
+
+    def _add(self, win: int, d: int, lane: int, cell: int, dist_m: float, dt_s: float, vid: int) -> None:
+        for ln in (lane, 0) if lane else (0,):
+            self.st.groups.add((d, ln))
+            key = (win, d, ln, cell)
+            s = self.st.sums.get(key)
+            if s is None:
+                s = self.st.sums[key] = [0.0, 0.0]
+                self.st.ids[key] = set()
+            s[0] += dist_m
+            s[1] += dt_s
+            self.st.ids[key].add(vid)
+
+    def _segment(self, vid: int, ta: int, xa: float, tb: int, xb: float, d: int, lane: int) -> None:
+        """Split one straight segment at cell and window borders and add each piece."""
+        o, wn, edges = self.st.origin_ns, self._win_ns, self._edges
+        lo, hi = edges[0], edges[-1]
+        # break points as fractions of the segment
+        us = [0.0, 1.0]
+        if xb != xa:
+            for e in edges:
+                u = (e - xa) / (xb - xa)
+                if 0 < u < 1:
+                    us.append(u)
+        wa, wb = (ta - o) // wn, (tb - o) // wn
+        for w in range(wa + 1, wb + 1):
+            u = (o + w * wn - ta) / (tb - ta)
+            if 0 < u < 1:
+                us.append(u)
+        us.sort()
+        for u0, u1 in zip(us[:-1], us[1:]):
+            if u1 <= u0:
+                continue
+            um = 0.5 * (u0 + u1)
+            xm = xa + um * (xb - xa)
+            if not lo <= xm < hi:
+                continue
+            tm = ta + um * (tb - ta)
+            cell = min(int(np.searchsorted(edges, xm, "right")) - 1, len(edges) - 2)
+            win = int((tm - o) // wn)
+            self._add(win, d, lane, cell, abs(xb - xa) * (u1 - u0), (tb - ta) * (u1 - u0) / _NS, vid)
+
+    def on_item(self, item: VehicleSamples) -> list:
+        st, cfg = self.st, self.cfg
+        t = int(item.t_ns)
+        if st.origin_ns is None:
+            st.origin_ns = cfg.origin_ns if cfg.origin_ns is not None else t
+            st.first_ns = t
+        gap_ns = int(round(cfg.max_gap_s * _NS))
+        for vid, x, d, lane in zip(item.id.tolist(), item.x_m.tolist(), item.direction.tolist(), item.lane.tolist()):
+            prev = st.last.get(vid)
+            if prev is not None and 0 < t - prev[0] <= gap_ns:
+                self._segment(vid, prev[0], prev[1], t, x, prev[2], prev[3])
+            st.last[vid] = (t, x, d, lane)
+        st.watermark_ns = t
+        # evict vehicles not seen for longer than the gap, in sorted order (determinism)
+        for vid in sorted(k for k, v in st.last.items() if t - v[0] > gap_ns):
+            del st.last[vid]
+        return self._emit(complete_before=t - gap_ns)
+
+    def _emit(self, complete_before: int | None) -> list:
+        """Rows of every window that can no longer change, empty ones included (zero flow)."""
+        st, cfg, wn = self.st, self.cfg, self._win_ns
+        if st.origin_ns is None or st.watermark_ns is None:
+            return []
+        if complete_before is None:  # end of stream: up to the window holding the last sample
+            last_win = (st.watermark_ns - st.origin_ns - 1) // wn if st.watermark_ns > st.origin_ns else -1
+        else:
+            last_win = (complete_before - st.origin_ns) // wn - 1
+        if last_win < st.next_win:
+            return []
+        cols: dict[str, list] = {c: [] for c in (
+            "direction", "lane", "x0_m", "x1_m", "t0_ns", "t1_ns", "duration_s", "length_m", "vehicles",
+            "distance_veh_m", "time_veh_s", "flow_vph", "density_vpkm", "speed_kmh", "complete")}
+        groups = sorted(st.groups, key=lambda g: (-g[0], g[1]))
+        for win in range(st.next_win, last_win + 1):
+            t0 = st.origin_ns + win * wn
+            t1 = t0 + wn
+            t0e, t1e = max(t0, st.first_ns), min(t1, st.watermark_ns)
+            dur = (t1e - t0e) / _NS
+            for d, lane in groups:
+                for cell in range(len(self._edges) - 1):
+                    key = (win, d, lane, cell)
+                    dist, tsum = st.sums.pop(key, (0.0, 0.0))
+                    nveh = len(st.ids.pop(key, ()))
+                    x0, x1 = float(self._edges[cell]), float(self._edges[cell + 1])
+                    L = x1 - x0
+                    area = L * dur  # m s
+                    cols["direction"].append(d)
+                    cols["lane"].append(lane)
+                    cols["x0_m"].append(x0)
+                    cols["x1_m"].append(x1)
+                    cols["t0_ns"].append(t0e)
+                    cols["t1_ns"].append(t1e)
+                    cols["duration_s"].append(dur)
+                    cols["length_m"].append(L)
+                    cols["vehicles"].append(nveh)
+                    cols["distance_veh_m"].append(dist)
+                    cols["time_veh_s"].append(tsum)
+                    cols["flow_vph"].append(dist / area * 3600.0 if area > 0 else float("nan"))
+                    cols["density_vpkm"].append(tsum / area * 1000.0 if area > 0 else float("nan"))
+                    cols["speed_kmh"].append(dist / tsum * 3.6 if tsum > 0 else float("nan"))
+                    cols["complete"].append(t0e == t0 and t1e == t1)
+        st.next_win = last_win + 1
+        # sums of windows before next_win can only come from late samples: drop them
+        for key in [k for k in st.sums if k[0] < st.next_win]:
+            st.late_pieces += 1
+            st.sums.pop(key)
+            st.ids.pop(key, None)
+        if not cols["direction"]:
+            return []
+        cols["direction"] = np.array(cols["direction"], np.int8)
+        cols["lane"] = np.array(cols["lane"], np.int8)
+        cols["vehicles"] = np.array(cols["vehicles"], np.int32)
+        return [TableRows(cfg.table, cols)]
+
+    def on_eof(self) -> list:
+        return self._emit(complete_before=None)

@@ -1,0 +1,168 @@
+"""The replay runtime: total order, frames decoded once, snapshot/resume, time ranges, damage, memory."""
+
+import pickle
+import tracemalloc
+from dataclasses import dataclass, field
+
+import numpy as np
+import polars as pl
+import pytest
+
+from harpy.truthwin import truth_chain
+from schemas import topics
+from schemas.messages import Frame, TableRows
+from streams.errors import LogDamaged, UnknownTopic
+from streams.reader import LogMessage, LogReader, read_all
+from streams.runtime import RunState, Runtime, Sinks, Step
+from streams.writer import LogWriter
+
+from .conftest import truncated_copy
+
+
+@dataclass
+class FrameStatsState:
+    frames: int = 0
+    sum_mean: float = 0.0
+
+
+@dataclass(frozen=True)
+class FrameStats:
+    """Test operator: per-frame mean intensity and a running average (stateful)."""
+
+    def build(self, state):
+        return _FrameStatsLogic(state or FrameStatsState())
+
+
+@dataclass
+class _FrameStatsLogic:
+    st: FrameStatsState
+    seen: list = field(default_factory=list)
+
+    def on_item(self, fr: Frame):
+        m = float(fr.image.mean())
+        self.st.frames += 1
+        self.st.sum_mean += m
+        return [fr, TableRows("frame_stats", {"t_ns": [fr.t_ns], "index": [fr.index], "mean": [m],
+                                              "running": [self.st.sum_mean / self.st.frames]})]
+
+    def on_eof(self):
+        return [TableRows("frame_stats_total", {"frames": [self.st.frames]})]
+
+    def snapshot(self):
+        return FrameStatsState(self.st.frames, self.st.sum_mean)
+
+
+def chain(log_info_range=(-80.0, 80.0)):
+    return [Step("frame_stats", (Frame,), config=FrameStats())] + truth_chain(log_info_range, window_s=3.0)
+
+
+def outputs(items):
+    return [x for x in items if isinstance(x, TableRows)]
+
+
+def collect(log, steps, **kw):
+    out = []
+    rt = Runtime(steps, out.append)
+    rt.run(LogReader(log), **kw)
+    return out, rt
+
+
+def test_frames_are_decoded_once_and_shared(occlusion_short):
+    seen = []
+    steps = [Step("a", (Frame,), fn=lambda fr: (seen.append(("a", id(fr))), [fr])[1]),
+             Step("b", (Frame,), fn=lambda fr: (seen.append(("b", id(fr))), [])[1])]
+    _, rt = collect(occlusion_short, steps)
+    a = [i for k, i in seen if k == "a"]
+    b = [i for k, i in seen if k == "b"]
+    assert a == b and len(a) == rt.frames == len(read_all(occlusion_short, topics={topics.VIDEO}))
+
+
+def test_items_reach_the_chain_in_total_order(occlusion_short):
+    keys = []
+    _, _ = collect(occlusion_short, [Step("k", (LogMessage,), fn=lambda m: (keys.append(m.key), [])[1])])
+    assert keys == sorted(keys) and len(keys) == len(read_all(occlusion_short))
+
+
+@pytest.mark.parametrize("stop_after", [1, 40, 333, 700])
+def test_resume_from_snapshot_equals_uninterrupted_run(occlusion_short, stop_after):
+    full, _ = collect(occlusion_short, chain())
+    first = []
+    rt = Runtime(chain(), first.append)
+    state = rt.run(LogReader(occlusion_short), stop_after=stop_after)
+    assert isinstance(state, RunState)
+    restored = RunState.loads(state.dumps())
+    rest = []
+    Runtime(chain(), rest.append, state=restored).run(LogReader(occlusion_short))
+    assert outputs(first) + outputs(rest) == outputs(full)
+    assert any(isinstance(x, TableRows) and x.table == "truth_windows" for x in full)
+
+
+def test_time_range_starts_at_the_exact_frame(occlusion_short):
+    r = LogReader(occlusion_short)
+    t0 = r.start_time
+    start, end = t0 + 4_550_000_000, t0 + 8_000_000_000  # between two keyframes (every 2 s)
+    out, rt = collect(occlusion_short, [Step("frame_stats", (Frame,), config=FrameStats())], start_ns=start, end_ns=end)
+    rows = pl.concat([pl.DataFrame(x.columns) for x in out if isinstance(x, TableRows) and x.table == "frame_stats"])
+    video_times = [m.log_time for m in read_all(occlusion_short, topics={topics.VIDEO}) if start <= m.log_time < end]
+    assert rows["t_ns"].to_list() == video_times
+    # the same frames, bit for bit, as a replay of the whole log
+    full, _ = collect(occlusion_short, [Step("frame_stats", (Frame,), config=FrameStats())])
+    whole = pl.concat([pl.DataFrame(x.columns) for x in full if isinstance(x, TableRows) and x.table == "frame_stats"])
+    sub = whole.filter(pl.col("t_ns").is_in(video_times))
+    assert rows["mean"].to_list() == sub["mean"].to_list()
+
+
+def test_unknown_topic_is_reported_and_wrong_schema_refused(tmp_path, occlusion_short):
+    p = tmp_path / "extra.mcap"
+    with LogWriter(p) as w:
+        w.add_json_channel("/weird/thing", "acme.Thing", b"{}")
+        w.add_json_channel(topics.TRUTH, topics.SCHEMA_TRUTH, b"{}")
+        w.write("/weird/thing", 10, b"{}")
+    _, rt = collect(p, [])
+    assert rt.unknown == {"/weird/thing": "acme.Thing"}
+    q = tmp_path / "wrong.mcap"
+    with LogWriter(q) as w:
+        w.add_json_channel(topics.VIDEO, "acme.Video", b"{}")
+        w.write(topics.VIDEO, 1_500_000_000, b"{}")
+    with pytest.raises(UnknownTopic, match=r"wrong.mcap: /camera/video: schema 'acme.Video' \(json\) where "
+                                           r"'foxglove.CompressedVideo' \(protobuf\) is expected, at log time 1.5"):
+        collect(q, [])
+
+
+def test_damaged_log_keeps_every_output_before_the_cut(occlusion_short, tmp_path):
+    cut = truncated_copy(occlusion_short, tmp_path / "cut.mcap", 0.6)
+    out_dir = tmp_path / "out"
+    sinks = Sinks(out_dir)
+    rt = Runtime(chain(), sinks)
+    with pytest.raises(LogDamaged) as e:
+        rt.run(LogReader(cut))
+    sinks.close()
+    stats = pl.read_parquet(out_dir / "frame_stats.parquet")
+    assert len(stats) == rt.frames > 0
+    assert stats["t_ns"].max() <= e.value.last_log_time
+    assert (out_dir / "truth_windows.parquet").exists() and (out_dir / "harpy.mcap").exists()
+
+
+def test_memory_stays_flat_over_a_long_log(tmp_path_factory):
+    """A 10-minute log does not take more memory to replay than its first minute."""
+    from harpy.sim.simulate import SimConfig, simulate
+
+    log = tmp_path_factory.mktemp("long") / "long.mcap"
+    simulate(log, SimConfig(scenario="highway", duration_s=600.0, seed=2, fps=5.0, width=128, height=72), progress=False)
+    t0 = LogReader(log).start_time
+
+    def peak(end_s):
+        out_dir = tmp_path_factory.mktemp("out")
+        sinks = Sinks(out_dir)
+        rt = Runtime(chain((-90.0, 90.0)), sinks)
+        tracemalloc.start()
+        rt.run(LogReader(log), end_ns=t0 + int(end_s * 1e9))
+        sinks.close()
+        _, p = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        return p, rt.frames
+
+    short, n_short = peak(60.0)
+    long, n_long = peak(700.0)
+    assert n_long > 9 * n_short
+    assert long < 1.3 * short + 2_000_000, f"peak {long / 1e6:.1f} MB over 10 min vs {short / 1e6:.1f} MB over 1 min"
