@@ -166,3 +166,21 @@ def test_memory_stays_flat_over_a_long_log(tmp_path_factory):
     long, n_long = peak(700.0)
     assert n_long > 9 * n_short
     assert long < 1.3 * short + 2_000_000, f"peak {long / 1e6:.1f} MB over 10 min vs {short / 1e6:.1f} MB over 1 min"
+
+
+def test_still_images_become_frames(tmp_path):
+    import cv2
+
+    from schemas.foxglove import ImagePacket
+
+    p = tmp_path / "stills.mcap"
+    imgs = [np.full((40, 60, 3), 30 * k, np.uint8) for k in range(3)]
+    with LogWriter(p) as w:
+        w.add_protobuf_channel(topics.IMAGE, topics.SCHEMA_IMAGE)
+        for k, img in enumerate(imgs):
+            ok, png = cv2.imencode(".png", img)
+            w.write(topics.IMAGE, 1000 + k, ImagePacket(t_ns=1000 + k, data=png.tobytes(), fmt="png").encode())
+    got = []
+    collect(p, [Step("f", (Frame,), fn=lambda fr: (got.append(fr), [])[1])])
+    assert [f.t_ns for f in got] == [1000, 1001, 1002] and [f.index for f in got] == [0, 1, 2]
+    assert all(np.array_equal(f.image, i) for f, i in zip(got, imgs))
