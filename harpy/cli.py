@@ -10,9 +10,6 @@ from streams.errors import HarpyError
 
 NOT_BUILT = {
     "pack": "packing real drone video and flight logs is not built yet (issue #4)",
-    "run": "the vision pipeline (stabilise, detect, associate, kalman, gsd_speed, window_stats) is not built yet (issue #3)",
-    "fd": "fundamental-diagram fitting is not built yet (issue #3)",
-    "eval": "evaluation against the truth is not built yet (issue #3)",
 }
 
 
@@ -64,21 +61,36 @@ def _parser() -> argparse.ArgumentParser:
     g2 = k.add_mutually_exclusive_group()
     g2.add_argument("--start"); g2.add_argument("--offset", type=float)
 
-    r = sub.add_parser("run", help="replay a log through the pipeline into an output folder (not built yet)")
+    r = sub.add_parser("run", help="replay a log through the pipeline: tracks, speeds, windows, FD, plots",
+                       description="Replay a log through stabilise, detect, associate+kalman, gsd_speed and "
+                       "window_stats; writes harpy.mcap, detections/tracks/vehicles/frames/crossings/windows.parquet "
+                       "(units in the column names), fd.json, the plots and run.json into DIR.")
     r.add_argument("log", metavar="LOG.mcap")
     r.add_argument("-o", dest="out", required=True, metavar="DIR")
-    r.add_argument("--config"); r.add_argument("--detector"); r.add_argument("--start", type=float)
-    r.add_argument("--end", type=float)
+    r.add_argument("--config", help="TOML file; sections named after the steps ([detect], [kalman], [run]...)")
+    r.add_argument("--detector", help="motion (default; the ONNX detector is issue #5)")
+    r.add_argument("--altitude", type=float, help="height above ground, m, when the telemetry lacks it or is wrong")
+    r.add_argument("--start", type=float, help="start, s from the log's first message")
+    r.add_argument("--end", type=float, help="end, s from the log's first message")
 
-    f = sub.add_parser("fd", help="fit fundamental diagrams to windows or a table (not built yet)")
+    f = sub.add_parser("fd", help="fit fundamental diagrams (Greenshields, triangular, Underwood, S3) with uncertainty",
+                       description="Fit speed-density models by the weighted least squares of Qu et al. (2015) with a "
+                       "bootstrap: to a run folder's windows.parquet, or to any CSV/parquet table of flow (veh/h), "
+                       "density (veh/km) and speed (km/h). Columns by name or 1-based index.")
     f.add_argument("source", metavar="DIR|TABLE")
-    f.add_argument("--model", default="all"); f.add_argument("--flow"); f.add_argument("--density")
-    f.add_argument("--speed")
+    f.add_argument("--model", default="all", help="greenshields, triangular, underwood, s3 or all")
+    f.add_argument("--flow", help="flow column, veh/h"); f.add_argument("--density", help="density column, veh/km")
+    f.add_argument("--speed", help="speed column, km/h")
+    f.add_argument("--unweighted", action="store_true", help="plain least squares instead of the density-bin weights")
+    f.add_argument("--boot", type=int, default=100, help="bootstrap resamples (default 100)")
 
-    e = sub.add_parser("eval", help="score a run against the simulator's truth (not built yet)")
+    e = sub.add_parser("eval", help="score a run against the simulator's truth",
+                       description="Compare a run folder with the /truth/vehicles of the simulated log it came from: "
+                       "detection (precision, recall, AP, the paper's IoU/mAP table), tracking (MOTA, IDF1, HOTA by "
+                       "TrackEval), speed, counts, Edie windows and the FD.")
     e.add_argument("dir", metavar="DIR")
     e.add_argument("--truth", required=True, metavar="LOG.mcap")
-    e.add_argument("--json", action="store_true")
+    e.add_argument("--json", action="store_true", help="print one JSON object")
 
     d = sub.add_parser("demo", help="the default recording end to end: info, truth windows (and the pipeline, when built)")
     d.add_argument("-o", dest="out", default="demo", metavar="DIR", help="output folder (default ./demo)")
@@ -106,6 +118,57 @@ def _info(a) -> int:
     return 0 if info["complete"] else 3
 
 
+def _run(a) -> int:
+    from harpy.pipeline import load_config, run
+
+    cfg = load_config(a.config, a.altitude, a.detector)
+    rec = run(a.log, a.out, cfg, a.start, a.end)
+    fd = rec.get("fd", {})
+    msg = f"{a.out}: {rec['frames']} frames"
+    if "best" in fd:
+        msg += (f"; FD best fit {fd['best']}: free-flow {fd['free_flow_speed_kmh']:.1f} km/h, capacity "
+                f"{fd['capacity_vph']:.0f} veh/h at {fd['critical_density_vpkm']:.1f} veh/km")
+    print(msg)
+    for topic, schema in sorted(rec["unknown_topics"].items()):
+        print(f"harpy run: {a.log}: unknown topic {topic} ({schema}) ignored", file=sys.stderr)
+    return 0
+
+
+def _fd(a) -> int:
+    import json
+
+    import polars as pl
+
+    from harpy import fd
+
+    cfg = fd.FitConfig(weighted=not a.unweighted, n_boot=a.boot)
+    models = fd.MODELS if a.model == "all" else (a.model,)
+    if a.model != "all" and a.model not in fd.MODELS:
+        raise HarpyError(f"--model {a.model!r}: known models are {', '.join(fd.MODELS)} or all")
+    src = Path(a.source)
+    if src.is_dir():
+        if not (src / "windows.parquet").exists():
+            raise HarpyError(f"{src}: no windows.parquet (run `harpy run` first)")
+        res = fd.fit_windows(pl.read_parquet(src / "windows.parquet"), cfg)
+        if a.model == "all":
+            fd.fit_run(src)
+    else:
+        t = fd.read_table(str(src), a.flow, a.density, a.speed)
+        res = {"table": fd.fit(t["density_vpkm"].to_numpy(), t["speed_kmh"].to_numpy(), models, cfg)}
+    print(json.dumps(res, indent=2, sort_keys=True))
+    return 0
+
+
+def _eval(a) -> int:
+    import json
+
+    from harpy.evaluate import evaluate, render
+
+    res = evaluate(Path(a.dir), Path(a.truth))
+    print(json.dumps(res, indent=2, sort_keys=True) if a.json else render(res))
+    return 0
+
+
 def _demo(a) -> int:
     from harpy.demo import demo
 
@@ -118,7 +181,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.cmd in NOT_BUILT:
             print(f"harpy {args.cmd}: {NOT_BUILT[args.cmd]}", file=sys.stderr)
             return 2
-        return {"simulate": _simulate, "info": _info, "demo": _demo}[args.cmd](args)
+        return {"simulate": _simulate, "info": _info, "run": _run, "fd": _fd, "eval": _eval,
+                "demo": _demo}[args.cmd](args)
     except HarpyError as e:
         print(f"harpy {args.cmd}: {e}", file=sys.stderr)
         return 1

@@ -30,7 +30,7 @@ def truth_chain(x_range_m: tuple[float, float], window_s: float = 30.0, cell_m: 
     return [
         Step("truth", (LogMessage,), fn=truth_samples),
         Step("window_stats", (VehicleSamples,), config=window_stats.Config(
-            x_range_m=x_range_m, window_s=window_s, cell_m=cell_m, max_gap_s=1.0, table="truth_windows")),
+            x_range_m=x_range_m, window_s=window_s, cell_m=cell_m, max_gap_s=1.0, prefix="truth_")),
     ]
 
 

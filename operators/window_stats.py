@@ -18,7 +18,11 @@ arrived (its end plus ``max_gap_s``); every (direction, lane) seen so far gets a
 windows included (zero flow is an observation). State stays bounded: per vehicle the last sample
 (evicted ``max_gap_s`` after it), per open window its sums.
 
->>> cfg = Config(x_range_m=(0.0, 100.0), window_s=10.0)
+The step ``window_stats`` is a thin composition (:class:`Config`) of three logics fed the same
+samples: :class:`EdieConfig` (the windows), :class:`CountConfig` (count lines: inflow and
+outflow events) and :class:`DensityConfig` (vehicles in view and density per frame).
+
+>>> cfg = EdieConfig(x_range_m=(0.0, 100.0), window_s=10.0)
 >>> logic = cfg.build(None)
 """
 
@@ -35,7 +39,7 @@ _NS = 1_000_000_000
 
 
 @dataclass(frozen=True)
-class Config:
+class EdieConfig:
     """``x_range_m``: (x0, x1) stretch of road observed, m; ``cell_m``: cell length (None: the whole
     stretch, one cell); ``window_s``: window duration, s; ``max_gap_s``: longest gap between two
     samples of a vehicle that is still bridged; ``origin_ns``: window alignment (None: first sample);
@@ -60,12 +64,12 @@ class Config:
         x0, x1 = self.x_range_m
         return 1 if self.cell_m is None else max(1, int(np.ceil((x1 - x0) / self.cell_m - 1e-9)))
 
-    def build(self, state: "State | None") -> "Logic":
-        return Logic(self, state if state is not None else State())
+    def build(self, state: "EdieState | None") -> "EdieLogic":
+        return EdieLogic(self, state if state is not None else EdieState())
 
 
 @dataclass
-class State:
+class EdieState:
     """Snapshot: window origin, watermark, last sample per vehicle, sums per open window."""
 
     origin_ns: int | None = None
@@ -79,8 +83,8 @@ class State:
     late_pieces: int = 0                  # pieces of segments that fell into windows already emitted
 
 
-class Logic:
-    def __init__(self, cfg: Config, state: State):
+class EdieLogic:
+    def __init__(self, cfg: EdieConfig, state: EdieState):
         self.cfg, self.st = cfg, state
         x0, x1 = cfg.x_range_m
         self._edges = np.linspace(x0, x1, cfg.n_cells + 1) if cfg.cell_m is None else \
@@ -209,3 +213,154 @@ class Logic:
 
     def on_eof(self) -> list:
         return self._emit(complete_before=None)
+
+
+@dataclass(frozen=True)
+class CountConfig:
+    """Count lines across the road at along-road positions ``lines_m``. A vehicle is counted once per
+    line, when consecutive samples fall on both sides of it (the crossing time interpolated);
+    the first line a direction meets is its inflow, the last its outflow."""
+
+    lines_m: tuple[float, ...]
+    max_gap_s: float = 1.0
+    table: str = "crossings"
+
+    def build(self, state: "CountState | None") -> "CountLogic":
+        return CountLogic(self, state or CountState())
+
+
+@dataclass
+class CountState:
+    last: dict[int, tuple[int, float]] = field(default_factory=dict)   # id -> (t_ns, x)
+    crossed: dict[int, set] = field(default_factory=dict)              # id -> lines already counted
+
+
+class CountLogic:
+    def __init__(self, cfg: CountConfig, st: CountState):
+        self.cfg, self.st = cfg, st
+        self._lines = np.sort(np.asarray(cfg.lines_m, float))
+
+    def snapshot(self) -> CountState:
+        import copy
+
+        return copy.deepcopy(self.st)
+
+    def on_eof(self) -> list:
+        return []
+
+    def on_item(self, item: VehicleSamples) -> list:
+        st, cfg, lines = self.st, self.cfg, self._lines
+        t = int(item.t_ns)
+        gap = int(cfg.max_gap_s * 1e9)
+        rows = {"t_ns": [], "id": [], "line": [], "line_x_m": [], "direction": [], "event": []}
+        for vid, x, d in zip(item.id.tolist(), item.x_m.tolist(), item.direction.tolist()):
+            prev = st.last.get(vid)
+            st.last[vid] = (t, x)
+            if prev is None or not 0 < t - prev[0] <= gap or x == prev[1]:
+                continue
+            t0, x0 = prev
+            lo, hi = min(x0, x), max(x0, x)
+            for k in np.nonzero((lines > lo) & (lines <= hi))[0].tolist():
+                done = st.crossed.setdefault(vid, set())
+                if k in done:
+                    continue
+                done.add(k)
+                u = (lines[k] - x0) / (x - x0)
+                first, last = (0, len(lines) - 1) if d > 0 else (len(lines) - 1, 0)
+                rows["t_ns"].append(int(round(t0 + u * (t - t0))))
+                rows["id"].append(vid)
+                rows["line"].append(k)
+                rows["line_x_m"].append(float(lines[k]))
+                rows["direction"].append(d)
+                rows["event"].append("inflow" if k == first else "outflow" if k == last else "pass")
+        for vid in sorted(k for k, v in st.last.items() if t - v[0] > gap):
+            del st.last[vid]
+            st.crossed.pop(vid, None)
+        if not rows["t_ns"]:
+            return []
+        rows["direction"] = np.array(rows["direction"], np.int8)
+        rows["line"] = np.array(rows["line"], np.int8)
+        return [TableRows(cfg.table, rows)]
+
+
+@dataclass(frozen=True)
+class DensityConfig:
+    """Per frame: vehicles inside ``x_range_m`` and density per direction, veh/km (all lanes)."""
+
+    x_range_m: tuple[float, float]
+    table: str = "frames"
+
+    def build(self, state=None) -> "DensityLogic":
+        return DensityLogic(self)
+
+
+class DensityLogic:
+    def __init__(self, cfg: DensityConfig):
+        self.cfg = cfg
+
+    def snapshot(self):
+        return None
+
+    def on_eof(self) -> list:
+        return []
+
+    def on_item(self, item: VehicleSamples) -> list:
+        x0, x1 = self.cfg.x_range_m
+        inside = (item.x_m >= x0) & (item.x_m < x1)
+        L_km = (x1 - x0) / 1000.0
+        pos = int(np.sum(inside & (item.direction > 0)))
+        neg = int(np.sum(inside & (item.direction < 0)))
+        row = {"t_ns": [int(item.t_ns)], "vehicles": [pos + neg], "vehicles_pos": [pos], "vehicles_neg": [neg],
+               "density_pos_vpkm": [pos / L_km], "density_neg_vpkm": [neg / L_km]}
+        for k, v in (item.info or {}).items():
+            row[k] = [v]
+        return [TableRows(self.cfg.table, row)]
+
+
+@dataclass(frozen=True)
+class Config:
+    """The ``window_stats`` step: Edie windows, count lines and per-frame density over one road stretch.
+
+    ``count_lines_m`` defaults to the stretch's two ends and its middle; ``prefix`` names the
+    tables (``truth_`` for the reference computed from the simulator's truth).
+    """
+
+    x_range_m: tuple[float, float]
+    window_s: float = 30.0
+    cell_m: float | None = None
+    max_gap_s: float = 1.0
+    origin_ns: int | None = None
+    count_lines_m: tuple[float, ...] | None = None
+    prefix: str = ""
+
+    def parts(self):
+        x0, x1 = self.x_range_m
+        lines = self.count_lines_m if self.count_lines_m is not None else (x0, 0.5 * (x0 + x1), x1)
+        return (EdieConfig(self.x_range_m, self.cell_m, self.window_s, self.max_gap_s, self.origin_ns, self.prefix + TABLE),
+                CountConfig(tuple(lines), self.max_gap_s, self.prefix + "crossings"),
+                DensityConfig(self.x_range_m, self.prefix + "frames"))
+
+    def build(self, state: "tuple | None") -> "Logic":
+        parts = self.parts()
+        states = state if state is not None else (None,) * len(parts)
+        return Logic([p.build(s) for p, s in zip(parts, states)])
+
+
+class Logic:
+    def __init__(self, parts: list):
+        self.parts = parts
+
+    def snapshot(self):
+        return tuple(p.snapshot() for p in self.parts)
+
+    def on_item(self, item: VehicleSamples) -> list:
+        out = []
+        for p in self.parts:
+            out += p.on_item(item)
+        return out
+
+    def on_eof(self) -> list:
+        out = []
+        for p in self.parts:
+            out += p.on_eof()
+        return out

@@ -88,6 +88,7 @@ class VehicleSamples:
     x_m: np.ndarray
     direction: np.ndarray
     lane: np.ndarray
+    info: dict | None = None  # per-frame values carried to the frames table (altitude, GSD...)
 
     def __post_init__(self):
         n = len(self.id)
@@ -96,3 +97,124 @@ class VehicleSamples:
             if arr.shape != (n,):
                 raise ValueError(f"vehicle samples {name}: expected shape ({n},), got {arr.shape}")
             object.__setattr__(self, name, arr)
+
+
+@dataclass(frozen=True, eq=False)
+class FrameContext:
+    """What the pipeline knows about one frame's geometry.
+
+    ``altitude_m``: height above ground from the telemetry (smoothed); ``gsd_m``: the paper's GSD
+    for this frame from that altitude and the intrinsics (m/px at full resolution, worst of
+    width and height); ``A_ref``: 2x3 affine taking this frame's pixels to the reference frame's
+    (from :mod:`operators.stabilise`); ``gsd_ref_m``: metres per reference pixel, which fixes
+    the one ground frame of the run (x right, y up, origin at the reference image centre).
+    """
+
+    t_ns: int
+    index: int
+    width: int
+    height: int
+    altitude_m: float
+    gsd_m: float
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    A_ref: np.ndarray = None
+    reg_ok: bool = True
+    reg_inliers: int = 0
+    gsd_ref_m: float = float("nan")
+
+    def to_ground(self, uv: np.ndarray) -> np.ndarray:
+        """Frame pixels (N, 2) to ground metres (N, 2) in the run's ground frame."""
+        ref = uv @ self.A_ref[:, :2].T + self.A_ref[:, 2]
+        return self.ref_to_ground(ref)
+
+    def ref_to_ground(self, ref: np.ndarray) -> np.ndarray:
+        g = np.empty_like(ref, dtype=np.float64)
+        g[:, 0] = (ref[:, 0] - self.cx) * self.gsd_ref_m
+        g[:, 1] = -(ref[:, 1] - self.cy) * self.gsd_ref_m
+        return g
+
+    def ground_to_ref(self, g: np.ndarray) -> np.ndarray:
+        ref = np.empty_like(g, dtype=np.float64)
+        ref[:, 0] = g[:, 0] / self.gsd_ref_m + self.cx
+        ref[:, 1] = -g[:, 1] / self.gsd_ref_m + self.cy
+        return ref
+
+    def ref_to_frame(self, ref: np.ndarray) -> np.ndarray:
+        M = np.vstack([self.A_ref, [0.0, 0.0, 1.0]])
+        Mi = np.linalg.inv(M)
+        return ref @ Mi[:2, :2].T + Mi[:2, 2]
+
+
+@dataclass(frozen=True, eq=False)
+class GeoFrame:
+    """A frame with its geometry (after :mod:`operators.telemetry`, then :mod:`operators.stabilise`)."""
+
+    frame: Frame
+    ctx: FrameContext
+
+
+def _boxes(a) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    return a.reshape(-1, 4) if a.size else np.zeros((0, 4))
+
+
+@dataclass(frozen=True, eq=False)
+class Detections:
+    """Vehicles found in one frame: boxes (x0, y0, x1, y1) in frame pixels and in reference pixels."""
+
+    ctx: FrameContext
+    xyxy: np.ndarray
+    xyxy_ref: np.ndarray
+    score: np.ndarray
+    cls: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "xyxy", _boxes(self.xyxy))
+        object.__setattr__(self, "xyxy_ref", _boxes(self.xyxy_ref))
+        n = len(self.xyxy)
+        object.__setattr__(self, "score", np.asarray(self.score, np.float64).reshape(n))
+        object.__setattr__(self, "cls", np.asarray(self.cls, np.int8).reshape(n))
+        if self.xyxy_ref.shape != (n, 4):
+            raise ValueError(f"detections: xyxy_ref expected ({n}, 4), got {self.xyxy_ref.shape}")
+
+    def __len__(self) -> int:
+        return len(self.xyxy)
+
+
+@dataclass(frozen=True, eq=False)
+class Tracks:
+    """Confirmed tracks at one frame, ground metres in the run's ground frame.
+
+    ``measured`` is False for a track coasting on its prediction (occlusion, missed detection).
+    ``speed_kmh``, ``heading_deg``, ``direction`` (+1/-1 along the road) and ``dir_class``
+    are filled by :mod:`operators.gsd_speed`.
+    """
+
+    ctx: FrameContext
+    id: np.ndarray
+    x_m: np.ndarray
+    y_m: np.ndarray
+    vx_mps: np.ndarray
+    vy_mps: np.ndarray
+    xyxy: np.ndarray
+    measured: np.ndarray
+    speed_kmh: np.ndarray | None = None
+    heading_deg: np.ndarray | None = None
+    direction: np.ndarray | None = None
+    lane: np.ndarray | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "xyxy", _boxes(self.xyxy))
+        n = len(self.xyxy)
+        for name, dt in (("id", np.int64), ("x_m", np.float64), ("y_m", np.float64), ("vx_mps", np.float64),
+                         ("vy_mps", np.float64), ("measured", bool)):
+            arr = np.asarray(getattr(self, name), dtype=dt)
+            if arr.shape != (n,):
+                raise ValueError(f"tracks {name}: expected shape ({n},), got {arr.shape}")
+            object.__setattr__(self, name, arr)
+
+    def __len__(self) -> int:
+        return len(self.id)

@@ -220,6 +220,11 @@ class Runtime:
         except LogDamaged:
             self._eof()
             raise
+        except HarpyError as e:
+            # an operator's error: name the file, keep the one line
+            if not str(e).startswith(self.source):
+                raise type(e)(f"{self.source}: {e}") from None
+            raise
         self._eof()
         return None
 

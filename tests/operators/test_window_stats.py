@@ -5,7 +5,7 @@ import pickle
 import numpy as np
 import pytest
 
-from operators.window_stats import Config
+from operators.window_stats import EdieConfig as Config
 from schemas.messages import TableRows, VehicleSamples
 
 S = 1_000_000_000

@@ -1,0 +1,268 @@
+"""``harpy eval``: a run scored against the simulator's ``/truth/vehicles`` (PRODUCT.md's keys).
+
+* detection — detections matched to truth boxes of vehicles at least half visible, per frame,
+  greedily by score at each IoU threshold (COCO style); detections on vehicles less than half
+  visible are ignored, not counted as false. ``ap50`` and the paper's table: ``map_pct`` (AP) and
+  ``iou_pct`` (mean IoU of the matched pairs) at IoU 15, 25, 50, 75 %.
+* tracking — MOTA (CLEAR), IDF1 (Identity) and HOTA computed by TrackEval on the same truth, the
+  confirmed tracks as the tracker's output (coasting tracks over hidden vehicles ignored).
+* speed — every track sample matched (IoU >= 0.3) to a truth vehicle: MAE, RMSE (km/h) and
+  ``accuracy_pct`` = 100 - MAPE over samples whose true speed is at least 10 km/h (the paper's
+  comparison with the on-board unit, which is of a moving car).
+* counts — crossings of the run's count lines against the crossings of the true trajectories.
+* windows — Edie's values of the run against those of the true trajectories over the same
+  windows (the same operator, the same stretch, the same origin): MAPE of density, flow, speed
+  over windows the truth has vehicles in.
+* fd — the run's best model fitted to the true windows too: errors of capacity, critical
+  density and free-flow speed.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+from scipy.optimize import linear_sum_assignment
+
+from operators.associate import iou_batch
+from operators.window_stats import Config as WindowConfig
+from schemas import topics
+from schemas.messages import TableRows, VehicleSamples
+from schemas.truth import TruthFrame
+from streams.errors import BadInput
+from streams.reader import LogReader
+
+from .fd import FitConfig, fit
+
+THRESHOLDS = (0.15, 0.25, 0.50, 0.75)
+VISIBLE = 0.5
+
+
+def load_truth(log: Path) -> dict[int, TruthFrame]:
+    out = {}
+    for m in LogReader(log).messages(topics={topics.TRUTH}):
+        tf = TruthFrame.decode(m.data)
+        out[tf.t_ns] = tf
+    if not out:
+        raise BadInput(f"{log}: no {topics.TRUTH} messages: eval needs a simulated log")
+    return out
+
+
+def _groups(df: pl.DataFrame, cols: list[str]) -> dict[int, np.ndarray]:
+    out = {}
+    if len(df) == 0:
+        return out
+    df = df.sort("t_ns", maintain_order=True)
+    t = df["t_ns"].to_numpy()
+    vals = df.select(cols).to_numpy()
+    cuts = np.nonzero(np.diff(t))[0] + 1
+    for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(t)]):
+        out[int(t[a])] = vals[a:b]
+    return out
+
+
+def _ap(scores: np.ndarray, tps: np.ndarray, n_gt: int) -> float:
+    if n_gt == 0 or len(scores) == 0:
+        return 0.0
+    order = np.argsort(-scores, kind="stable")
+    tp = np.cumsum(tps[order])
+    fp = np.cumsum(~tps[order])
+    rec = tp / n_gt
+    prec = tp / np.maximum(tp + fp, 1)
+    # all-point interpolation
+    mrec = np.r_[0.0, rec, 1.0]
+    mpre = np.r_[0.0, prec, 0.0]
+    for i in range(len(mpre) - 2, -1, -1):
+        mpre[i] = max(mpre[i], mpre[i + 1])
+    idx = np.nonzero(mrec[1:] != mrec[:-1])[0]
+    return float(np.sum((mrec[idx + 1] - mrec[idx]) * mpre[idx + 1]))
+
+
+def detection_metrics(dets: pl.DataFrame, truth: dict[int, TruthFrame]) -> dict:
+    by_t = _groups(dets, ["x0_px", "y0_px", "x1_px", "y1_px", "score"])
+    res = {}
+    for thr in THRESHOLDS:
+        scores, tps, ious = [], [], []
+        n_gt = 0
+        for t, tf in truth.items():
+            if t not in by_t and not len(dets):
+                continue
+            vis = tf.visible >= VISIBLE
+            gt, ign = tf.box_px[vis], tf.box_px[(tf.visible > 0) & ~vis]
+            n_gt += len(gt)
+            d = by_t.get(t, np.zeros((0, 5)))
+            order = np.argsort(-d[:, 4], kind="stable")
+            M = iou_batch(d[order, :4], gt)
+            Mi = iou_batch(d[order, :4], ign)
+            used = np.zeros(len(gt), bool)
+            for r, j in enumerate(order):
+                if len(gt):
+                    cand = np.where(used, -1, M[r])
+                    g = int(np.argmax(cand))
+                    if cand[g] >= thr:
+                        used[g] = True
+                        scores.append(d[j, 4]); tps.append(True); ious.append(cand[g])
+                        continue
+                if len(ign) and Mi[r].max() >= thr:
+                    continue  # a hidden vehicle: neither right nor wrong
+                scores.append(d[j, 4]); tps.append(False)
+        scores, tps = np.array(scores), np.array(tps, bool)
+        res[thr] = {"ap": _ap(scores, tps, n_gt), "tp": int(tps.sum()), "fp": int((~tps).sum()), "n_gt": n_gt,
+                    "mean_iou": float(np.mean(ious)) if ious else 0.0}
+    r50 = res[0.5]
+    return {
+        "precision": 100.0 * r50["tp"] / max(1, r50["tp"] + r50["fp"]),
+        "recall": 100.0 * r50["tp"] / max(1, r50["n_gt"]),
+        "ap50": 100.0 * r50["ap"], "mean_iou": 100.0 * r50["mean_iou"],
+        "iou_pct": {str(int(t * 100)): 100.0 * res[t]["mean_iou"] for t in THRESHOLDS},
+        "map_pct": {str(int(t * 100)): 100.0 * res[t]["ap"] for t in THRESHOLDS},
+        "truth_boxes": r50["n_gt"], "detections": r50["tp"] + r50["fp"],
+    }
+
+
+def _match_tracks(tracks: dict, truth: dict[int, TruthFrame], min_iou: float):
+    """Per frame: (t, track rows, truth frame, pairs [track row, truth idx]) with IoU >= min_iou to any truth."""
+    for t, tf in truth.items():
+        tr = tracks.get(t, np.zeros((0, 7)))
+        M = iou_batch(tr[:, 1:5], tf.box_px)
+        if M.size:
+            r, c = linear_sum_assignment(-M)
+            ok = M[r, c] >= min_iou
+            pairs = np.stack([r[ok], c[ok]], 1)
+        else:
+            pairs = np.zeros((0, 2), int)
+        yield t, tr, tf, pairs
+
+
+def tracking_metrics(tracks: pl.DataFrame, truth: dict[int, TruthFrame]) -> tuple[dict, dict]:
+    from trackeval.metrics import CLEAR, HOTA, Identity
+
+    by_t = _groups(tracks, ["track_id", "x0_px", "y0_px", "x1_px", "y1_px", "speed_kmh", "measured"])
+    gt_map, tr_map = {}, {}
+    data = {"gt_ids": [], "tracker_ids": [], "similarity_scores": []}
+    n_gt = n_tr = 0
+    speed_pairs = []
+    for t, tr, tf, pairs in _match_tracks(by_t, truth, 0.3):
+        for i, j in pairs:
+            speed_pairs.append((float(tr[i, 5]), float(tf.speed_mps[j]) * 3.6))
+        vis = tf.visible >= VISIBLE
+        # tracks on hidden vehicles (coasting through an occlusion) are ignored, as MOT does with distractors
+        hidden_rows = {int(i) for i, j in pairs if not vis[j]}
+        keep = np.array([k not in hidden_rows for k in range(len(tr))], bool) if len(tr) else np.zeros(0, bool)
+        trk = tr[keep]
+        gids = np.array([gt_map.setdefault(int(v), len(gt_map)) for v in tf.id[vis]], int)
+        tids = np.array([tr_map.setdefault(int(v), len(tr_map)) for v in trk[:, 0]], int)
+        data["gt_ids"].append(gids)
+        data["tracker_ids"].append(tids)
+        data["similarity_scores"].append(iou_batch(tf.box_px[vis], trk[:, 1:5]))
+        n_gt += len(gids)
+        n_tr += len(tids)
+    data.update(num_timesteps=len(data["gt_ids"]), num_gt_ids=len(gt_map), num_tracker_ids=len(tr_map),
+                num_gt_dets=n_gt, num_tracker_dets=n_tr)
+    hota = HOTA().eval_sequence(data)
+    clear = CLEAR({"PRINT_CONFIG": False}).eval_sequence(data)
+    ident = Identity({"PRINT_CONFIG": False}).eval_sequence(data)
+    tracking = {"mota": 100.0 * float(clear["MOTA"]), "idf1": 100.0 * float(ident["IDF1"]),
+                "hota": 100.0 * float(np.mean(hota["HOTA"])), "id_switches": int(clear["IDSW"]),
+                "truth_ids": len(gt_map), "track_ids": len(tr_map)}
+    sp = np.array(speed_pairs).reshape(-1, 2)
+    err = sp[:, 0] - sp[:, 1]
+    moving = sp[:, 1] >= 10.0
+    speed = {"mae_kmh": float(np.mean(np.abs(err))) if len(err) else None,
+             "rmse_kmh": float(np.sqrt(np.mean(err ** 2))) if len(err) else None,
+             "accuracy_pct": float(100.0 - 100.0 * np.mean(np.abs(err[moving]) / sp[moving, 1])) if moving.any() else None,
+             "samples": int(len(err))}
+    return tracking, speed
+
+
+def truth_tables(truth: dict[int, TruthFrame], cfg: WindowConfig) -> dict[str, pl.DataFrame]:
+    logic = cfg.build(None)
+    rows: dict[str, list] = {}
+    for t in sorted(truth):
+        tf = truth[t]
+        for r in logic.on_item(VehicleSamples(t_ns=t, id=tf.id, x_m=tf.x_m, direction=tf.direction, lane=tf.lane)):
+            rows.setdefault(r.table, []).append(pl.DataFrame(r.columns))
+    for r in logic.on_eof():
+        rows.setdefault(r.table, []).append(pl.DataFrame(r.columns))
+    return {k: pl.concat(v) for k, v in rows.items()}
+
+
+def _mape(est: np.ndarray, true: np.ndarray) -> float | None:
+    m = np.isfinite(est) & np.isfinite(true) & (true > 0)
+    return float(100.0 * np.mean(np.abs(est[m] - true[m]) / true[m])) if m.any() else None
+
+
+def evaluate(run_dir: Path, log: Path) -> dict:
+    run_dir, log = Path(run_dir), Path(log)
+    rec_p = run_dir / "run.json"
+    if not rec_p.exists():
+        raise BadInput(f"{run_dir}: no run.json (not a `harpy run` folder)")
+    rec = json.loads(rec_p.read_text())
+    truth = load_truth(log)
+    dets = pl.read_parquet(run_dir / "detections.parquet")
+    tracks = pl.read_parquet(run_dir / "tracks.parquet")
+    windows = pl.read_parquet(run_dir / "windows.parquet")
+    crossings = pl.read_parquet(run_dir / "crossings.parquet")
+    if len(dets):
+        truth = {t: f for t, f in truth.items() if dets["t_ns"].min() <= t <= max(dets["t_ns"].max(), tracks["t_ns"].max() if len(tracks) else 0)}
+    out = {"run": str(run_dir), "truth": str(log), "frames": len(truth)}
+    out["detection"] = detection_metrics(dets, truth)
+    out["tracking"], out["speed"] = tracking_metrics(tracks, truth)
+    cfg = rec["config"]
+    xr = tuple(rec["x_range_m"])
+    origin = int(windows["t0_ns"].min()) if len(windows) else min(truth)
+    wcfg = WindowConfig(x_range_m=xr, window_s=cfg["window_s"], cell_m=cfg["cell_m"] or None, origin_ns=origin)
+    tt = truth_tables(truth, wcfg)
+    tc = tt.get("crossings", pl.DataFrame({"line": []}))
+    out["counts"] = {"truth": len(tc), "estimated": len(crossings),
+                     "error_pct": float(100.0 * abs(len(crossings) - len(tc)) / max(1, len(tc))),
+                     "per_line": {str(k): [int((tc["line"] == k).sum()), int((crossings["line"] == k).sum())]
+                                  for k in range(3)} if len(tc) else {}}
+    key = ["direction", "lane", "x0_m", "t0_ns"]
+    tw = tt["windows"].filter(pl.col("lane") == 0)
+    ew = windows.filter(pl.col("lane") == 0)
+    j = tw.join(ew, on=key, suffix="_est")
+    has = j.filter(pl.col("density_vpkm") > 0)
+    out["windows"] = {
+        "density_mape_pct": _mape(has["density_vpkm_est"].to_numpy(), has["density_vpkm"].to_numpy()),
+        "flow_mape_pct": _mape(has["flow_vph_est"].to_numpy(), has["flow_vph"].to_numpy()),
+        "speed_mape_pct": _mape(has["speed_kmh_est"].to_numpy(), has["speed_kmh"].to_numpy()),
+        "windows": len(has), "unmatched": len(tw) - len(j)}
+    fd_p = run_dir / "fd.json"
+    if fd_p.exists():
+        fd_run = json.loads(fd_p.read_text()).get("all", {})
+        if "best" in fd_run:
+            best = fd_run["best"]
+            tf_ = tw.filter(pl.col("density_vpkm") > 0)
+            fd_true = fit(tf_["density_vpkm"].to_numpy(), tf_["speed_kmh"].to_numpy(), models=(best,),
+                          cfg=FitConfig(n_boot=0))["models"][best]
+            e = fd_run["models"][best]
+
+            def err(k):
+                return float(100.0 * abs(e[k] - fd_true[k]) / fd_true[k]) if fd_true[k] else None
+            out["fd"] = {"model": best, "capacity_error_pct": err("capacity_vph"),
+                         "critical_density_error_pct": err("critical_density_vpkm"),
+                         "free_flow_speed_error_pct": err("free_flow_speed_kmh"),
+                         "estimated": {k: e[k] for k in ("capacity_vph", "critical_density_vpkm", "free_flow_speed_kmh")},
+                         "truth": {k: fd_true[k] for k in ("capacity_vph", "critical_density_vpkm", "free_flow_speed_kmh")}}
+    return out
+
+
+def render(res: dict) -> str:
+    d, t, s, c, w = res["detection"], res["tracking"], res["speed"], res["counts"], res["windows"]
+    L = [f"{res['run']} against {res['truth']} ({res['frames']} frames)",
+         f"  detection: precision {d['precision']:.1f}%, recall {d['recall']:.1f}%, AP50 {d['ap50']:.1f}%, mean IoU {d['mean_iou']:.1f}%",
+         "    IoU threshold %:  " + "  ".join(f"{k:>6}" for k in d["iou_pct"]),
+         "    IoU %:            " + "  ".join(f"{v:6.2f}" for v in d["iou_pct"].values()),
+         "    mAP %:            " + "  ".join(f"{v:6.2f}" for v in d["map_pct"].values()),
+         f"  tracking: MOTA {t['mota']:.1f}%, IDF1 {t['idf1']:.1f}%, HOTA {t['hota']:.1f}%, {t['id_switches']} id switches",
+         f"  speed: MAE {s['mae_kmh']:.2f} km/h, RMSE {s['rmse_kmh']:.2f} km/h, accuracy {s['accuracy_pct']:.1f}% ({s['samples']} samples)",
+         f"  counts: truth {c['truth']}, estimated {c['estimated']}, error {c['error_pct']:.1f}%",
+         f"  windows ({w['windows']}): density MAPE {w['density_mape_pct']:.1f}%, flow {w['flow_mape_pct']:.1f}%, speed {w['speed_mape_pct']:.1f}%"]
+    if "fd" in res:
+        f = res["fd"]
+        L.append(f"  fd ({f['model']}): capacity error {f['capacity_error_pct']:.1f}%, critical density {f['critical_density_error_pct']:.1f}%, "
+                 f"free-flow speed {f['free_flow_speed_error_pct']:.1f}%")
+    return "\n".join(L)

@@ -1,0 +1,161 @@
+"""The last steps of ``harpy run``: typed messages become parquet rows and Foxglove channels.
+
+* ``/harpy/annotations`` — ``foxglove.ImageAnnotations`` stamped with the frame's timestamp:
+  each track's box (LINE_LOOP), its id and speed, and its trail over the last ``trail_s``.
+* ``/harpy/tracks`` and ``/harpy/detections`` — JSON per frame, for plotting beside the video.
+* tables ``detections``, ``tracks`` and ``vehicles`` (one row per track, emitted when the track
+  ends, so memory follows the vehicles in view).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+from foxglove_schemas_protobuf.Point2_pb2 import Point2
+from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
+from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
+
+from operators.gsd_speed import dir_class
+from schemas import foxglove, topics
+from schemas.messages import Detections, McapOut, TableRows, Tracks
+
+ANNOTATIONS = "/harpy/annotations"
+TRACKS = "/harpy/tracks"
+DETECTIONS = "/harpy/detections"
+
+_JSON_SCHEMA = json.dumps({"type": "object", "description": "struct of arrays, one entry per object"}).encode()
+
+
+def _stamp(msg, t_ns: int) -> None:
+    msg.timestamp.seconds = t_ns // 1_000_000_000
+    msg.timestamp.nanos = t_ns % 1_000_000_000
+
+
+def _colour(track_id: int) -> Color:
+    rng = np.random.default_rng(track_id)
+    r, g, b = rng.uniform(0.3, 1.0, 3)
+    return Color(r=float(r), g=float(g), b=float(b), a=1.0)
+
+
+def detection_outputs(det: Detections) -> list:
+    """Stateless: one frame's detections to table rows and a JSON message."""
+    n = len(det)
+    g = det.ctx.ref_to_ground(0.5 * (det.xyxy_ref[:, :2] + det.xyxy_ref[:, 2:])) if n else np.zeros((0, 2))
+    cols = {"t_ns": np.full(n, det.ctx.t_ns, np.int64), "frame": np.full(n, det.ctx.index, np.int64),
+            "x0_px": det.xyxy[:, 0], "y0_px": det.xyxy[:, 1], "x1_px": det.xyxy[:, 2], "y1_px": det.xyxy[:, 3],
+            "score": det.score, "cls": det.cls, "x_m": g[:, 0], "y_m": g[:, 1]}
+    msg = {"t_ns": det.ctx.t_ns, "frame": det.ctx.index, "box_px": np.round(det.xyxy, 2).tolist(),
+           "score": np.round(det.score, 4).tolist()}
+    return [TableRows("detections", cols),
+            McapOut(DETECTIONS, "harpy.Detections", "jsonschema", _JSON_SCHEMA, "json", det.ctx.t_ns,
+                    json.dumps(msg, separators=(",", ":")).encode())]
+
+
+@dataclass(frozen=True)
+class TrackOutputs:
+    """Stateful: tracks to rows, annotations with trails, and per-vehicle summaries."""
+
+    trail_s: float = 2.0
+    evict_s: float = 5.0
+
+    def build(self, state: "TrackOutputsState | None") -> "TrackOutputsLogic":
+        return TrackOutputsLogic(self, state or TrackOutputsState())
+
+
+@dataclass
+class TrackOutputsState:
+    trails: dict[int, list[tuple[int, float, float]]] = field(default_factory=dict)  # id -> [(t, u, v)]
+    summary: dict[int, list] = field(default_factory=dict)  # id -> [first_ns, last_ns, path_m, speed_sum, n, dir_sum, x, y]
+
+
+class TrackOutputsLogic:
+    def __init__(self, cfg: TrackOutputs, st: TrackOutputsState):
+        self.cfg, self.st = cfg, st
+
+    def snapshot(self) -> TrackOutputsState:
+        import copy
+
+        return copy.deepcopy(self.st)
+
+    def on_item(self, tr: Tracks) -> list:
+        cfg, st, ctx = self.cfg, self.st, tr.ctx
+        t = ctx.t_ns
+        n = len(tr)
+        classes = dir_class(tr.heading_deg) if n else []
+        cols = {"t_ns": np.full(n, t, np.int64), "frame": np.full(n, ctx.index, np.int64), "track_id": tr.id,
+                "x0_px": tr.xyxy[:, 0], "y0_px": tr.xyxy[:, 1], "x1_px": tr.xyxy[:, 2], "y1_px": tr.xyxy[:, 3],
+                "x_m": tr.x_m, "y_m": tr.y_m, "vx_mps": tr.vx_mps, "vy_mps": tr.vy_mps, "speed_kmh": tr.speed_kmh,
+                "heading_deg": tr.heading_deg, "direction": tr.direction, "dir_class": classes, "lane": tr.lane,
+                "measured": tr.measured}
+        ann = ImageAnnotations()
+        centres = 0.5 * (tr.xyxy[:, :2] + tr.xyxy[:, 2:])
+        for i in range(n):
+            vid = int(tr.id[i])
+            x0, y0, x1, y1 = (float(v) for v in tr.xyxy[i])
+            col = _colour(vid)
+            box = PointsAnnotation(type=PointsAnnotation.LINE_LOOP, outline_color=col, thickness=2.0 if tr.measured[i] else 1.0,
+                                   points=[Point2(x=x0, y=y0), Point2(x=x1, y=y0), Point2(x=x1, y=y1), Point2(x=x0, y=y1)])
+            _stamp(box, t)
+            ann.points.append(box)
+            trail = st.trails.setdefault(vid, [])
+            trail.append((t, float(centres[i, 0]), float(centres[i, 1])))
+            while trail and trail[0][0] < t - cfg.trail_s * 1e9:
+                trail.pop(0)
+            if len(trail) > 1:
+                line = PointsAnnotation(type=PointsAnnotation.LINE_STRIP, outline_color=col, thickness=1.0,
+                                        points=[Point2(x=u, y=v) for _, u, v in trail])
+                _stamp(line, t)
+                ann.points.append(line)
+            txt = TextAnnotation(position=Point2(x=x0, y=max(0.0, y0 - 2)), text=f"{vid} {tr.speed_kmh[i]:.0f} km/h",
+                                 font_size=12.0, text_color=col, background_color=Color(r=0, g=0, b=0, a=0.5))
+            _stamp(txt, t)
+            ann.texts.append(txt)
+            s = st.summary.get(vid)
+            if s is None:
+                s = st.summary[vid] = [t, t, 0.0, 0.0, 0, 0, float(tr.x_m[i]), float(tr.y_m[i])]
+            s[2] += float(np.hypot(tr.x_m[i] - s[6], tr.y_m[i] - s[7]))
+            s[1], s[6], s[7] = t, float(tr.x_m[i]), float(tr.y_m[i])
+            s[3] += float(tr.speed_kmh[i])
+            s[4] += 1
+            s[5] += int(tr.direction[i])
+        _stamp(ann, t)
+        out = [TableRows("tracks", cols),
+               McapOut(ANNOTATIONS, topics.SCHEMA_ANNOTATIONS, "protobuf", foxglove.descriptor_set(topics.SCHEMA_ANNOTATIONS),
+                       "protobuf", t, ann.SerializeToString()),
+               McapOut(TRACKS, "harpy.Tracks", "jsonschema", _JSON_SCHEMA, "json", t, json.dumps({
+                   "t_ns": t, "frame": ctx.index, "id": tr.id.tolist(), "x_m": np.round(tr.x_m, 3).tolist(),
+                   "y_m": np.round(tr.y_m, 3).tolist(), "speed_kmh": np.round(tr.speed_kmh, 2).tolist(),
+                   "measured": tr.measured.tolist()}, separators=(",", ":")).encode())]
+        gone = sorted(k for k, v in st.summary.items() if t - v[1] > cfg.evict_s * 1e9)
+        for vid in sorted(k for k, v in st.trails.items() if t - v[-1][0] > cfg.evict_s * 1e9):
+            del st.trails[vid]
+        out += self._vehicles(gone)
+        return out
+
+    def _vehicles(self, ids: list[int]) -> list:
+        if not ids:
+            return []
+        st = self.st
+        rows = {"track_id": [], "first_t_ns": [], "last_t_ns": [], "duration_s": [], "path_m": [], "mean_speed_kmh": [],
+                "direction": [], "lane": [], "samples": []}
+        for vid in ids:
+            first, last, path, ssum, n, dsum, _, _ = st.summary.pop(vid)
+            rows["track_id"].append(vid)
+            rows["first_t_ns"].append(first)
+            rows["last_t_ns"].append(last)
+            rows["duration_s"].append((last - first) / 1e9)
+            rows["path_m"].append(path)
+            rows["mean_speed_kmh"].append(ssum / n)
+            rows["direction"].append(1 if dsum >= 0 else -1)
+            rows["lane"].append(0)
+            rows["samples"].append(n)
+        rows["direction"] = np.array(rows["direction"], np.int8)
+        rows["lane"] = np.array(rows["lane"], np.int8)
+        return [TableRows("vehicles", rows)]
+
+    def on_eof(self) -> list:
+        return self._vehicles(sorted(self.st.summary))

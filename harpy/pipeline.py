@@ -1,0 +1,216 @@
+"""``harpy run``: a recorded flight through the operator chain into the output folder of PRODUCT.md.
+
+The chain (one module each in ``operators/``)::
+
+    telemetry -> stabilise -> detect -> kalman (with associate) -> gsd_speed -> window_stats
+                                  \\-> detection outputs    \\-> track outputs (tables, Foxglove)
+
+Configuration: a TOML file whose sections are named after the steps (``[detect]``,
+``[kalman]``...), each key a field of that step's ``Config``; ``--altitude`` fixes the height
+above ground. ``run.json`` records the resolved configuration, the input's hash, the versions
+and the hashes of every output.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import platform
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from operators import detect, gsd_speed, kalman, stabilise, telemetry, window_stats
+from schemas import foxglove, mavlink, topics
+from schemas.messages import Detections, Frame, GeoFrame, Tracks, VehicleSamples
+from streams.errors import BadInput, HarpyError, LogDamaged
+from streams.reader import LogMessage, LogReader
+from streams.runtime import Runtime, Sinks, Step
+
+from . import __version__
+from .outputs import TrackOutputs, detection_outputs
+
+EDGE_MARGIN_M = 5.0
+SECTIONS = ("telemetry", "stabilise", "detect", "kalman", "gsd_speed", "window_stats", "run")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    telemetry: telemetry.Config = telemetry.Config()
+    stabilise: stabilise.Config = stabilise.Config()
+    detect: detect.MotionConfig = detect.MotionConfig()
+    kalman: kalman.Config = kalman.Config()
+    gsd_speed: gsd_speed.Config = gsd_speed.Config()
+    window_s: float = 30.0
+    cell_m: float = 50.0
+    x_range_m: tuple[float, float] | None = None
+    fd: bool = True
+
+    def to_dict(self) -> dict:
+        def plain(v):
+            if dataclasses.is_dataclass(v):
+                return {f.name: plain(getattr(v, f.name)) for f in dataclasses.fields(v)}
+            if isinstance(v, tuple):
+                return list(v)
+            return v
+        return plain(self)
+
+
+def load_config(path: str | None, altitude_m: float | None = None, detector: str | None = None) -> RunConfig:
+    """The run's configuration from a TOML file (sections = steps) and the command-line overrides."""
+    cfg = RunConfig()
+    if path:
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except (OSError, tomllib.TOMLDecodeError) as e:
+            raise BadInput(f"{path}: cannot read the configuration: {e}") from None
+        for section, values in data.items():
+            if section not in SECTIONS:
+                raise BadInput(f"{path}: unknown section [{section}]; known: {', '.join(SECTIONS)}")
+            if section == "run":
+                try:
+                    cfg = dataclasses.replace(cfg, **{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+                except TypeError as e:
+                    raise BadInput(f"{path}: [run]: {e}") from None
+                continue
+            if section == "window_stats":
+                section, values = "run", values
+                cfg = dataclasses.replace(cfg, **{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+                continue
+            try:
+                sub = dataclasses.replace(getattr(cfg, section), **{k: tuple(v) if isinstance(v, list) else v
+                                                                      for k, v in values.items()})
+            except TypeError as e:
+                raise BadInput(f"{path}: [{section}]: {e}") from None
+            cfg = dataclasses.replace(cfg, **{section: sub})
+    if altitude_m is not None:
+        if not (np.isfinite(altitude_m) and altitude_m > 0):
+            raise BadInput(f"--altitude must be a positive number of metres, got {altitude_m}")
+        cfg = dataclasses.replace(cfg, telemetry=dataclasses.replace(cfg.telemetry, altitude_m=altitude_m))
+    if detector not in (None, "motion"):
+        raise BadInput(f"--detector {detector!r}: only 'motion' is built so far (the ONNX detector is issue #5)")
+    return cfg
+
+
+def preflight(reader: LogReader, start_ns: int | None, cfg: RunConfig) -> dict:
+    """Frame size, intrinsics and altitude near the start, to size the observed stretch before the run."""
+    calib = caminfo = None
+    alts: list[float] = []
+    first_video = None
+    for m in reader.messages(start_ns=start_ns):
+        if m.topic == topics.CALIBRATION and calib is None:
+            calib = foxglove.Calibration.decode(m.data)
+        elif m.topic == topics.mavlink_topic("CAMERA_INFORMATION") and caminfo is None:
+            caminfo = mavlink.decode(m.data)
+        elif m.topic == topics.mavlink_topic("GLOBAL_POSITION_INT"):
+            ra = mavlink.decode(m.data).get("relative_alt")
+            if ra is not None:
+                alts.append(ra / 1000.0)
+        elif m.topic in (topics.VIDEO, topics.IMAGE) and first_video is None:
+            first_video = m.log_time
+        if first_video is not None and m.log_time > first_video + 1_000_000_000:
+            break
+    if first_video is None:
+        raise BadInput(f"{reader.path}: no {topics.VIDEO} or {topics.IMAGE} messages to process")
+    alt = cfg.telemetry.altitude_m if cfg.telemetry.altitude_m is not None else (float(np.median(alts)) if alts else None)
+    if calib is not None:
+        w, fx = calib.width, calib.fx
+    elif caminfo is not None:
+        w = caminfo["resolution_h"]
+        fx = caminfo["focal_length"] / caminfo["sensor_size_h"] * w
+    elif cfg.telemetry.fx_px is not None:
+        w, fx = None, cfg.telemetry.fx_px
+    else:
+        raise BadInput(f"{reader.path}: {topics.CALIBRATION}: no camera intrinsics in the log; give [telemetry] fx_px")
+    return {"altitude_m": alt, "width": w, "fx": fx}
+
+
+def x_range(pre: dict, cfg: RunConfig) -> tuple[float, float]:
+    if cfg.x_range_m is not None:
+        return tuple(cfg.x_range_m)
+    if pre["altitude_m"] is None or pre["width"] is None:
+        raise BadInput("cannot size the observed stretch: no altitude or frame width; give [run] x_range_m")
+    half = pre["width"] / 2 * pre["altitude_m"] / pre["fx"] - EDGE_MARGIN_M
+    return (-half, half)
+
+
+def chain(cfg: RunConfig, xr: tuple[float, float]) -> list[Step]:
+    ws = window_stats.Config(x_range_m=xr, window_s=cfg.window_s, cell_m=cfg.cell_m or None)
+    return [
+        Step("telemetry", (LogMessage, Frame), config=cfg.telemetry),
+        Step("stabilise", (GeoFrame,), config=cfg.stabilise),
+        Step("detect", (GeoFrame,), config=cfg.detect),
+        Step("kalman", (Detections,), config=cfg.kalman),
+        Step("detection_outputs", (Detections,), fn=detection_outputs),
+        Step("gsd_speed", (Tracks,), config=cfg.gsd_speed),
+        Step("track_outputs", (Tracks,), config=TrackOutputs()),
+        Step("window_stats", (VehicleSamples,), config=ws),
+    ]
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def run(log: str | Path, out_dir: str | Path, cfg: RunConfig, start_s: float | None = None,
+        end_s: float | None = None, progress: bool = False) -> dict:
+    """Replay ``log`` into ``out_dir``; returns the run record (also written as run.json)."""
+    log, out = Path(log), Path(out_dir)
+    reader = LogReader(log)
+    t0 = reader.start_time
+    if t0 is None:
+        t0 = next(iter(reader.messages()), None)
+        t0 = t0.log_time if t0 is not None else 0
+    start_ns = None if start_s is None else t0 + int(round(start_s * 1e9))
+    end_ns = None if end_s is None else t0 + int(round(end_s * 1e9))
+    pre = preflight(reader, start_ns, cfg)
+    xr = x_range(pre, cfg)
+    sinks = Sinks(out)
+    rt = Runtime(chain(cfg, xr), sinks)
+    error: HarpyError | None = None
+    try:
+        rt.run(reader, start_ns=start_ns, end_ns=end_ns)
+    except HarpyError as e:
+        error = e
+    finally:
+        sinks.metadata("harpy.run", {"input": str(log), "harpy_version": __version__,
+                                     "config": json.dumps(cfg.to_dict(), sort_keys=True)})
+        paths = sinks.close()
+    record = {
+        "harpy_version": __version__,
+        "input": {"path": str(log), "sha256": sha256_file(log), "bytes": log.stat().st_size},
+        "config": cfg.to_dict(), "x_range_m": list(xr), "start_s": start_s, "end_s": end_s,
+        "frames": rt.frames, "unknown_topics": rt.unknown,
+        "versions": _versions(),
+        "status": "ok" if error is None else "failed", "error": None if error is None else str(error),
+    }
+    if cfg.fd and error is None and (out / "windows.parquet").exists():
+        from .fd import fit_run
+
+        record["fd"] = fit_run(out)
+    outputs = sorted(p.name for p in out.iterdir() if p.is_file() and p.name != "run.json")
+    record["outputs"] = {name: sha256_file(out / name) for name in outputs}
+    tmp = out / ".run.json.partial"
+    tmp.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
+    tmp.replace(out / "run.json")
+    if error is not None:
+        raise error
+    return record
+
+
+def _versions() -> dict:
+    import av
+    import cv2
+    import mcap
+    import polars
+    import scipy
+
+    return {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
+            "opencv": cv2.__version__, "av": av.__version__, "polars": polars.__version__,
+            "mcap": getattr(mcap, "__version__", "?")}

@@ -1,0 +1,202 @@
+"""Stateful: find vehicles in each stabilised frame.
+
+:class:`Detector` is the interface every detector implements (the CNN of a later issue plugs
+in here): a frozen config whose ``build(state)`` gives a logic turning a
+:class:`~schemas.messages.GeoFrame` into :class:`~schemas.messages.Detections`, boxes in frame
+and reference pixels.
+
+:class:`MotionConfig` is the first real detector, needing no trained weights: background
+modelling on the frame warped into the reference frame.
+
+* The background starts as the per-pixel median of ``init_frames`` frames spread over the
+  first ``init_s`` seconds (those frames are held back, then processed: the only delay).
+* A pixel is foreground when it differs from the background by more than ``threshold`` grey
+  levels in any channel; cast shadows (darker by a near-uniform factor, same chromaticity)
+  are removed.
+* The background learns with time constant ``tau_s``, but never under a foreground pixel, so
+  a vehicle that stops in a jam stays foreground instead of fading into the road.
+* Blobs are filtered by ground area; a blob wider than one vehicle across the road (two
+  vehicles side by side) or with a deep waist along it (touching vehicles) is split.
+
+Where it fails (say so, STYLE.md): vehicles that stand still through the whole initialisation
+are background until they move; a ghost stays where a parked vehicle left; dark vehicles in
+deep shadow are missed; bumper-to-bumper vehicles whose gap is under ~2 px merge.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from schemas.messages import Detections, GeoFrame
+
+
+class Detector(Protocol):
+    """A detector config: ``build(state)`` returns a logic with on_item(GeoFrame) -> [GeoFrame, Detections]."""
+
+    def build(self, state): ...
+
+
+@dataclass(frozen=True)
+class MotionConfig:
+    """``proc_gsd_m``: ground resolution the detector works at, m/px (coarser is faster);
+    ``threshold``: foreground difference, grey levels; ``tau_s``: background time constant;
+    ``init_s``/``init_frames``: background initialisation; ``min_area_m2``/``max_area_m2``:
+    plausible blob footprint; ``vehicle_width_m``: width above which a blob is two vehicles."""
+
+    proc_gsd_m: float = 0.2
+    threshold: int = 28
+    tau_s: float = 20.0
+    init_s: float = 4.0
+    init_frames: int = 15
+    min_area_m2: float = 2.5
+    max_area_m2: float = 60.0
+    vehicle_width_m: float = 2.7
+    shadow_ratio: tuple[float, float] = (0.42, 0.8)
+    shadow_chroma: float = 0.15
+
+    def build(self, state: "MotionState | None") -> "MotionLogic":
+        return MotionLogic(self, state or MotionState())
+
+
+@dataclass
+class MotionState:
+    bg: np.ndarray | None = None          # float32 (h, w, 3), reference frame at proc scale
+    scale: float | None = None
+    held: list = field(default_factory=list)  # GeoFrames held back during initialisation
+    init_start_ns: int | None = None
+    last_t_ns: int | None = None
+    bg8: np.ndarray | None = None         # the background rounded to uint8 (derived, kept for speed)
+
+
+class MotionLogic:
+    def __init__(self, cfg: MotionConfig, st: MotionState):
+        self.cfg, self.st = cfg, st
+
+    def snapshot(self) -> MotionState:
+        st = self.st
+        return MotionState(None if st.bg is None else st.bg.copy(), st.scale, list(st.held), st.init_start_ns, st.last_t_ns)
+        # bg8 is derived from bg: rebuilt on demand after a restore
+
+    def _warp(self, gf: GeoFrame) -> np.ndarray:
+        s = self.st.scale
+        A = np.diag([s, s, 1.0]) @ np.vstack([gf.ctx.A_ref, [0, 0, 1]])
+        W, H = gf.frame.width, gf.frame.height
+        return cv2.warpAffine(gf.frame.image, A[:2], (int(round(W * s)), int(round(H * s))), flags=cv2.INTER_AREA,
+                              borderMode=cv2.BORDER_REPLICATE)
+
+    def on_item(self, gf: GeoFrame) -> list:
+        st, cfg = self.st, self.cfg
+        if st.scale is None:
+            st.scale = min(1.0, gf.ctx.gsd_ref_m / cfg.proc_gsd_m)
+        if st.bg is None:
+            if st.init_start_ns is None:
+                st.init_start_ns = gf.frame.t_ns
+            st.held.append(gf)
+            if gf.frame.t_ns - st.init_start_ns < cfg.init_s * 1e9:
+                return []
+            return self._initialise()
+        return self._detect(gf)
+
+    def on_eof(self) -> list:
+        return self._initialise() if self.st.bg is None and self.st.held else []
+
+    def _initialise(self) -> list:
+        st, cfg = self.st, self.cfg
+        held, st.held = st.held, []
+        pick = np.unique(np.linspace(0, len(held) - 1, min(cfg.init_frames, len(held))).round().astype(int))
+        stack = np.stack([self._warp(held[i]) for i in pick])
+        st.bg = np.median(stack, axis=0).astype(np.float32)
+        out = []
+        for gf in held:
+            out += self._detect(gf, learn=False)
+        return out
+
+    def foreground(self, img: np.ndarray) -> np.ndarray:
+        """uint8 mask (0/255) of vehicle pixels in a reference-frame image at proc scale."""
+        cfg, st = self.cfg, self.st
+        if st.bg8 is None:
+            st.bg8 = np.clip(np.rint(st.bg), 0, 255).astype(np.uint8)
+        b, g, r = cv2.split(cv2.absdiff(img, st.bg8))
+        fg = cv2.max(cv2.max(b, g), r) > cfg.threshold
+        # cast shadows: every channel darker by about the same factor (only foreground pixels tested)
+        ys, xs = np.nonzero(fg)
+        if len(ys):
+            ratio = (img[ys, xs].astype(np.float32) + 1.0) / (st.bg[ys, xs] + 1.0)
+            rmean = ratio.mean(axis=1)
+            spread = ratio.max(axis=1) - ratio.min(axis=1)
+            shadow = (rmean > cfg.shadow_ratio[0]) & (rmean < cfg.shadow_ratio[1]) & (spread < cfg.shadow_chroma)
+            fg[ys[shadow], xs[shadow]] = False
+        m = fg.astype(np.uint8) * 255
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+        return m
+
+    def _split(self, x: int, y: int, w: int, h: int, comp: np.ndarray, px_m: float) -> list[tuple[int, int, int, int]]:
+        """Split a blob into vehicles: across the road at the emptiest row, along it at deep waists."""
+        out = []
+        maxw = self.cfg.vehicle_width_m / px_m
+        if h > 1.6 * maxw and h >= 6:
+            prof = comp.sum(axis=1)
+            lo, hi = int(h * 0.3), int(h * 0.7)
+            cut = lo + int(np.argmin(prof[lo:hi]))
+            for (yy, part) in ((0, comp[:cut]), (cut, comp[cut:])):
+                ys, xs = np.nonzero(part)
+                if len(ys):
+                    out += self._split(x + xs.min(), y + yy + ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1,
+                                       part[ys.min():ys.max() + 1, xs.min():xs.max() + 1], px_m)
+            return out
+        if w > 2.2 * (4.6 / px_m) and w >= 8:
+            prof = comp.sum(axis=0).astype(float)
+            inner = prof[2:-2]
+            j = 2 + int(np.argmin(inner))
+            if prof[j] < 0.4 * prof.max():
+                for (xx, part) in ((0, comp[:, :j]), (j, comp[:, j:])):
+                    ys, xs = np.nonzero(part)
+                    if len(ys):
+                        out += self._split(x + xx + xs.min(), y + ys.min(), xs.max() - xs.min() + 1,
+                                           ys.max() - ys.min() + 1, part[ys.min():ys.max() + 1, xs.min():xs.max() + 1], px_m)
+                return out
+        return [(x, y, w, h)]
+
+    def _detect(self, gf: GeoFrame, learn: bool = True) -> list:
+        st, cfg = self.st, self.cfg
+        img = self._warp(gf)
+        m = self.foreground(img)
+        px_m = gf.ctx.gsd_ref_m / st.scale
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+        boxes, scores = [], []
+        for k in range(1, n):
+            x, y, w, h, area = (int(v) for v in stats[k])
+            if area * px_m * px_m < cfg.min_area_m2 * 0.5:
+                continue
+            comp = (labels[y:y + h, x:x + w] == k).astype(np.uint8)
+            for (bx, by, bw, bh) in self._split(x, y, w, h, comp, px_m):
+                a = float(comp[by - y:by - y + bh, bx - x:bx - x + bw].sum()) * px_m * px_m
+                if not cfg.min_area_m2 <= bw * bh * px_m * px_m <= cfg.max_area_m2 or a < 0.5 * cfg.min_area_m2:
+                    continue
+                boxes.append((bx, by, bx + bw, by + bh))
+                scores.append(min(1.0, a / (bw * bh * px_m * px_m)))
+        ref = np.array(boxes, np.float64).reshape(-1, 4) / st.scale
+        # boxes in frame pixels: the reference box's corners mapped back, then their bounds
+        if len(ref):
+            corners = np.stack([ref[:, [0, 1]], ref[:, [2, 1]], ref[:, [2, 3]], ref[:, [0, 3]]], 1).reshape(-1, 2)
+            fr = gf.ctx.ref_to_frame(corners).reshape(-1, 4, 2)
+            xyxy = np.concatenate([fr.min(1), fr.max(1)], 1)
+            xyxy = np.clip(xyxy, 0, [gf.frame.width, gf.frame.height, gf.frame.width, gf.frame.height])
+        else:
+            xyxy = np.zeros((0, 4))
+        if learn:
+            dt = 0.0 if st.last_t_ns is None else (gf.frame.t_ns - st.last_t_ns) / 1e9
+            alpha = float(min(1.0, max(0.0, dt / cfg.tau_s)))
+            if alpha > 0:
+                keep = cv2.dilate(m, np.ones((7, 7), np.uint8)) == 0
+                upd = st.bg + alpha * (img.astype(np.float32) - st.bg)
+                np.copyto(st.bg, upd, where=keep[..., None])
+                st.bg8 = None
+        st.last_t_ns = gf.frame.t_ns
+        det = Detections(ctx=gf.ctx, xyxy=xyxy, xyxy_ref=ref, score=np.array(scores), cls=np.zeros(len(ref), np.int8))
+        return [gf, det]

@@ -1,0 +1,172 @@
+"""Stateful: the tracker. One constant-velocity Kalman filter per track, vectorised over all tracks,
+in ground metres; the paper's occlusion handling.
+
+Call once per frame, even with no detections (STYLE.md, after SORT). Per frame:
+
+1. predict every track to the frame's log time (white-noise acceleration ``accel_sigma``);
+2. :mod:`operators.associate` matches detections to predictions (IoU, then gated distance);
+3. matched tracks are corrected with the detection's ground centre (``meas_sigma_m``);
+4. unmatched detections start tentative tracks; a track is confirmed after ``min_hits``
+   detections; a tentative track that misses is dropped; a confirmed track that loses its
+   detections coasts on its prediction for at most ``max_coast_s`` seconds of log time (a car
+   under a tree keeps its id when it reappears) and is dropped after, or as soon as its
+   prediction leaves the image.
+
+Track ids come from the state's ``next_id``, never from a global counter. The state is plain
+arrays; eviction is the dropping rule above, so memory follows the vehicles in view.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from schemas.messages import Detections, Tracks
+
+from .associate import associate_distance, associate_iou
+
+_FIELDS = ("id", "X", "P", "wh", "hits", "last_meas_ns", "confirmed")
+
+
+@dataclass(frozen=True)
+class Config:
+    """``min_iou``: least IoU for a stage-1 match (raise: fewer wrong matches, more lost tracks);
+    ``chi2_gate``/``max_gate_m``: stage-2 gates; ``accel_sigma``: process noise, m/s^2 (raise: follows
+    braking faster, noisier speed); ``meas_sigma_m``: detection centre noise, m; ``min_hits``:
+    detections before a track is confirmed; ``max_coast_s``: longest coast through an occlusion;
+    ``init_speed_sigma``: prior speed uncertainty of a new track, m/s."""
+
+    min_iou: float = 0.15
+    chi2_gate: float = 16.0
+    max_gate_m: float = 8.0
+    accel_sigma: float = 2.5
+    meas_sigma_m: float = 0.35
+    min_hits: int = 3
+    max_coast_s: float = 2.5
+    init_speed_sigma: float = 15.0
+
+    def build(self, state: "State | None") -> "Logic":
+        return Logic(self, state or State())
+
+
+@dataclass
+class State:
+    id: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    X: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))        # x, y, vx, vy (m, m/s)
+    P: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    wh: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))       # box size, reference px
+    hits: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    last_meas_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    confirmed: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    next_id: int = 1
+    t_ns: int | None = None
+
+    def select(self, mask) -> None:
+        for f in _FIELDS:
+            setattr(self, f, getattr(self, f)[mask])
+
+
+class Logic:
+    def __init__(self, cfg: Config, st: State):
+        self.cfg, self.st = cfg, st
+
+    def snapshot(self) -> State:
+        s = self.st
+        return State(s.id.copy(), s.X.copy(), s.P.copy(), s.wh.copy(), s.hits.copy(), s.last_meas_ns.copy(),
+                     s.confirmed.copy(), s.next_id, s.t_ns)
+
+    def on_eof(self) -> list:
+        return []
+
+    def _predict(self, dt: float) -> None:
+        st, q = self.st, self.cfg.accel_sigma ** 2
+        F = np.array([[1, 0, dt, 0], [0, 1, 0, dt], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+        Q = q * np.array([[dt**3 / 3, 0, dt**2 / 2, 0], [0, dt**3 / 3, 0, dt**2 / 2],
+                          [dt**2 / 2, 0, dt, 0], [0, dt**2 / 2, 0, dt]])
+        st.X = st.X @ F.T
+        st.P = F @ st.P @ F.T + Q
+
+    def _innovation_inv(self) -> np.ndarray:
+        R = self.cfg.meas_sigma_m ** 2
+        S = self.st.P[:, :2, :2] + R * np.eye(2)
+        return np.linalg.inv(S)
+
+    def _update(self, idx: np.ndarray, z: np.ndarray) -> None:
+        st = self.st
+        if len(idx) == 0:
+            return
+        P = st.P[idx]
+        S = P[:, :2, :2] + self.cfg.meas_sigma_m ** 2 * np.eye(2)
+        K = P[:, :, :2] @ np.linalg.inv(S)                 # (k, 4, 2)
+        nu = z - st.X[idx, :2]
+        st.X[idx] = st.X[idx] + np.einsum("kij,kj->ki", K, nu)
+        I_KH = np.eye(4) - K @ np.array([[1, 0, 0, 0], [0, 1, 0, 0.0]])
+        st.P[idx] = I_KH @ P
+
+    def on_item(self, det: Detections) -> list:
+        cfg, st, ctx = self.cfg, self.st, det.ctx
+        t = ctx.t_ns
+        dt = 0.0 if st.t_ns is None else (t - st.t_ns) / 1e9
+        st.t_ns = t
+        if dt > 0 and len(st.id):
+            self._predict(dt)
+        # predicted boxes in reference pixels
+        ref_c = ctx.ground_to_ref(st.X[:, :2]) if len(st.id) else np.zeros((0, 2))
+        pred_box = np.concatenate([ref_c - st.wh / 2, ref_c + st.wh / 2], 1) if len(st.id) else np.zeros((0, 4))
+        dref = det.xyxy_ref
+        dc_ref = 0.5 * (dref[:, :2] + dref[:, 2:])
+        dz = ctx.ref_to_ground(dc_ref) if len(dref) else np.zeros((0, 2))
+        m1, ud, ut = associate_iou(pred_box, dref, cfg.min_iou)
+        m2 = np.zeros((0, 2), np.int64)
+        if len(ud) and len(ut):
+            m2, _, _ = associate_distance(st.X[ut, :2], self._innovation_inv()[ut], dz[ud], cfg.chi2_gate, cfg.max_gate_m)
+            m2 = np.stack([ut[m2[:, 0]], ud[m2[:, 1]]], 1) if len(m2) else m2
+        matches = np.concatenate([m1, m2]) if len(m2) else m1
+        ti, di = matches[:, 0], matches[:, 1]
+        self._update(ti, dz[di])
+        if len(ti):
+            st.wh[ti] = 0.7 * st.wh[ti] + 0.3 * (dref[di, 2:] - dref[di, :2])
+            st.hits[ti] += 1
+            st.last_meas_ns[ti] = t
+            st.confirmed[ti] |= st.hits[ti] >= cfg.min_hits
+        measured = np.zeros(len(st.id), bool)
+        measured[ti] = True
+        # drop: tentative tracks that missed, coasts too long, predictions out of the image
+        W, H = ctx.width, ctx.height
+        c_ref = ctx.ground_to_ref(st.X[:, :2]) if len(st.id) else np.zeros((0, 2))
+        c_fr = ctx.ref_to_frame(c_ref) if len(st.id) else np.zeros((0, 2))
+        inside = (c_fr[:, 0] >= 0) & (c_fr[:, 0] < W) & (c_fr[:, 1] >= 0) & (c_fr[:, 1] < H)
+        keep = (measured | (st.confirmed & ((t - st.last_meas_ns) <= cfg.max_coast_s * 1e9))) & (inside | measured)
+        st.select(keep)
+        measured = measured[keep]
+        # new tentative tracks
+        new = np.setdiff1d(np.arange(len(dref)), di)
+        if len(new):
+            k = len(new)
+            X = np.zeros((k, 4))
+            X[:, :2] = dz[new]
+            P = np.zeros((k, 4, 4))
+            P[:, 0, 0] = P[:, 1, 1] = cfg.meas_sigma_m ** 2
+            P[:, 2, 2] = P[:, 3, 3] = cfg.init_speed_sigma ** 2
+            st.id = np.concatenate([st.id, np.arange(st.next_id, st.next_id + k)])
+            st.next_id += k
+            st.X = np.concatenate([st.X, X])
+            st.P = np.concatenate([st.P, P])
+            st.wh = np.concatenate([st.wh, dref[new, 2:] - dref[new, :2]])
+            st.hits = np.concatenate([st.hits, np.ones(k, np.int64)])
+            st.last_meas_ns = np.concatenate([st.last_meas_ns, np.full(k, t, np.int64)])
+            st.confirmed = np.concatenate([st.confirmed, np.full(k, cfg.min_hits <= 1)])
+            measured = np.concatenate([measured, np.ones(k, bool)])
+        out = st.confirmed
+        c = ctx.ground_to_ref(st.X[out, :2]) if out.any() else np.zeros((0, 2))
+        ref_box = np.concatenate([c - st.wh[out] / 2, c + st.wh[out] / 2], 1) if out.any() else np.zeros((0, 4))
+        if out.any():
+            corners = np.stack([ref_box[:, [0, 1]], ref_box[:, [2, 1]], ref_box[:, [2, 3]], ref_box[:, [0, 3]]], 1)
+            fr = ctx.ref_to_frame(corners.reshape(-1, 2)).reshape(-1, 4, 2)
+            xyxy = np.concatenate([fr.min(1), fr.max(1)], 1)
+        else:
+            xyxy = np.zeros((0, 4))
+        tr = Tracks(ctx=ctx, id=st.id[out], x_m=st.X[out, 0], y_m=st.X[out, 1], vx_mps=st.X[out, 2],
+                    vy_mps=st.X[out, 3], xyxy=xyxy, measured=measured[out])
+        return [det, tr]
