@@ -1,14 +1,14 @@
-"""``harpy demo``: the default recording end to end, as far as the pipeline is built."""
+"""``harpy demo``: the default recording end to end: info, the pipeline, the FD, the evaluation."""
 
 from __future__ import annotations
 
-import sys
+import json
+import time
 from pathlib import Path
 
-import polars as pl
-
+from .evaluate import evaluate, render as render_eval
 from .info import render, summarize
-from .truthwin import truth_windows
+from .pipeline import RunConfig, run
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_RECORDING = ROOT / "recordings" / "highway.mcap"
@@ -22,15 +22,21 @@ def demo(out: Path) -> int:
 
         log = make("highway", out / "highway.mcap")
     print(render(summarize(str(log))))
+    print(f"\nharpy run {log.name} -o {out} ...", flush=True)
+    t = time.monotonic()
+    rec = run(log, out, RunConfig())
+    print(f"  {rec['frames']} frames in {time.monotonic() - t:.0f} s")
+    fd = json.loads((out / "fd.json").read_text())["all"]
+    if "best" in fd:
+        print(f"  fundamental diagram ({fd['observations']} windows, both directions):")
+        for m, r in fd["models"].items():
+            cap = r["uncertainty"]["capacity_vph"]
+            print(f"    {m:<13} free-flow {r['free_flow_speed_kmh']:6.1f} km/h  critical {r['critical_density_vpkm']:5.1f} "
+                  f"veh/km  capacity {r['capacity_vph']:5.0f} +- {cap['std'] if cap else 0:4.0f} veh/h  "
+                  f"rmse {r['rmse_speed_kmh']:.1f} km/h{'  <- best' if m == fd['best'] else ''}")
+    res = evaluate(out, log)
+    (out / "eval.json").write_text(json.dumps(res, indent=2, sort_keys=True) + "\n")
     print()
-    w = truth_windows(log, out)
-    lanes = w.filter(pl.col("lane") > 0).sort("direction", "lane", "t0_ns")
-    print(f"Edie windows from /truth/vehicles ({out / 'truth_windows.parquet'}), 30 s x the observed stretch, per lane:")
-    print(f"  {'dir':>3} {'lane':>4} {'t0 s':>6} {'t1 s':>6} {'veh':>4} {'flow veh/h':>10} {'density veh/km':>14} {'speed km/h':>10}  regime")
-    t0 = w["t0_ns"].min()
-    for r in lanes.iter_rows(named=True):
-        regime = "congested" if r["density_vpkm"] > 30 and r["speed_kmh"] < 60 else "free flow" if r["speed_kmh"] > 70 else "-"
-        print(f"  {r['direction']:>+3d} {r['lane']:>4d} {(r['t0_ns'] - t0) / 1e9:6.1f} {(r['t1_ns'] - t0) / 1e9:6.1f} "
-              f"{r['vehicles']:>4d} {r['flow_vph']:10.0f} {r['density_vpkm']:14.1f} {r['speed_kmh']:10.1f}  {regime}")
-    print("\nharpy run (detection, tracking, speeds, windows from video) is not built yet (issue #3).", file=sys.stderr)
+    print(render_eval(res))
+    print(f"\noutputs in {out}/: " + ", ".join(sorted(p.name for p in out.iterdir() if p.is_file())))
     return 0

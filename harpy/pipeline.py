@@ -25,7 +25,7 @@ import numpy as np
 from operators import detect, gsd_speed, kalman, stabilise, telemetry, window_stats
 from schemas import foxglove, mavlink, topics
 from schemas.messages import Detections, Frame, GeoFrame, Tracks, VehicleSamples
-from streams.errors import BadInput, HarpyError, LogDamaged
+from streams.errors import BadInput, HarpyError, LogDamaged, fmt_time
 from streams.reader import LogMessage, LogReader
 from streams.runtime import Runtime, Sinks, Step
 
@@ -104,10 +104,14 @@ def preflight(reader: LogReader, start_ns: int | None, cfg: RunConfig) -> dict:
             calib = foxglove.Calibration.decode(m.data)
         elif m.topic == topics.mavlink_topic("CAMERA_INFORMATION") and caminfo is None:
             caminfo = mavlink.decode(m.data)
-        elif m.topic == topics.mavlink_topic("GLOBAL_POSITION_INT"):
+        elif m.topic == topics.mavlink_topic("GLOBAL_POSITION_INT") and cfg.telemetry.altitude_m is None:
             ra = mavlink.decode(m.data).get("relative_alt")
-            if ra is not None:
-                alts.append(ra / 1000.0)
+            a = float("nan") if ra is None else ra / 1000.0
+            if not (np.isfinite(a) and cfg.telemetry.min_altitude_m <= a <= cfg.telemetry.max_altitude_m):
+                raise BadInput(f"{reader.path}: {m.topic}: absurd relative altitude {a} m at log time "
+                               f"{fmt_time(m.log_time)} (plausible {cfg.telemetry.min_altitude_m}-"
+                               f"{cfg.telemetry.max_altitude_m} m); give --altitude")
+            alts.append(a)
         elif m.topic in (topics.VIDEO, topics.IMAGE) and first_video is None:
             first_video = m.log_time
         if first_video is not None and m.log_time > first_video + 1_000_000_000:

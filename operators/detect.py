@@ -43,12 +43,14 @@ class Detector(Protocol):
 @dataclass(frozen=True)
 class MotionConfig:
     """``proc_gsd_m``: ground resolution the detector works at, m/px (coarser is faster);
-    ``threshold``: foreground difference, grey levels; ``tau_s``: background time constant;
+    ``threshold``/``threshold_low``: foreground difference that seeds a vehicle / that it grows
+    over, grey levels; ``tau_s``: background time constant;
     ``init_s``/``init_frames``: background initialisation; ``min_area_m2``/``max_area_m2``:
     plausible blob footprint; ``vehicle_width_m``: width above which a blob is two vehicles."""
 
     proc_gsd_m: float = 0.2
     threshold: int = 28
+    threshold_low: int = 28
     tau_s: float = 20.0
     init_s: float = 4.0
     init_frames: int = 15
@@ -115,13 +117,26 @@ class MotionLogic:
             out += self._detect(gf, learn=False)
         return out
 
-    def foreground(self, img: np.ndarray) -> np.ndarray:
-        """uint8 mask (0/255) of vehicle pixels in a reference-frame image at proc scale."""
+    def foreground(self, img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(vehicle mask, changed mask), uint8 0/255, of a reference-frame image at proc scale.
+
+        Hysteresis: pixels differing by more than ``threshold`` seed a vehicle, which grows over
+        connected pixels differing by more than ``threshold_low`` (a grey car's body on grey
+        asphalt); cast shadows are then removed. ``changed`` is every pixel that differs, shadows
+        included: the background never learns those.
+        """
         cfg, st = self.cfg, self.st
         if st.bg8 is None:
             st.bg8 = np.clip(np.rint(st.bg), 0, 255).astype(np.uint8)
         b, g, r = cv2.split(cv2.absdiff(img, st.bg8))
-        fg = cv2.max(cv2.max(b, g), r) > cfg.threshold
+        diff = cv2.max(cv2.max(b, g), r)
+        low = (diff > cfg.threshold_low).astype(np.uint8)
+        n, labels = cv2.connectedComponents(low, connectivity=8)
+        strong = np.zeros(n, bool)
+        strong[np.unique(labels[diff > cfg.threshold])] = True
+        strong[0] = False
+        fg = strong[labels]
+        changed = fg.astype(np.uint8) * 255
         # cast shadows: every channel darker by about the same factor (only foreground pixels tested)
         ys, xs = np.nonzero(fg)
         if len(ys):
@@ -133,7 +148,7 @@ class MotionLogic:
         m = fg.astype(np.uint8) * 255
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
         m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
-        return m
+        return m, changed
 
     def _split(self, x: int, y: int, w: int, h: int, comp: np.ndarray, px_m: float) -> list[tuple[int, int, int, int]]:
         """Split a blob into vehicles: across the road at the emptiest row, along it at deep waists."""
@@ -165,7 +180,7 @@ class MotionLogic:
     def _detect(self, gf: GeoFrame, learn: bool = True) -> list:
         st, cfg = self.st, self.cfg
         img = self._warp(gf)
-        m = self.foreground(img)
+        m, changed = self.foreground(img)
         px_m = gf.ctx.gsd_ref_m / st.scale
         n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
         boxes, scores = [], []
@@ -193,7 +208,7 @@ class MotionLogic:
             dt = 0.0 if st.last_t_ns is None else (gf.frame.t_ns - st.last_t_ns) / 1e9
             alpha = float(min(1.0, max(0.0, dt / cfg.tau_s)))
             if alpha > 0:
-                keep = cv2.dilate(m, np.ones((7, 7), np.uint8)) == 0
+                keep = cv2.dilate(changed, np.ones((7, 7), np.uint8)) == 0
                 upd = st.bg + alpha * (img.astype(np.float32) - st.bg)
                 np.copyto(st.bg, upd, where=keep[..., None])
                 st.bg8 = None

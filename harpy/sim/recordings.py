@@ -21,6 +21,34 @@ RECORDINGS: dict[str, SimConfig] = {
 }
 
 
+#: golden outputs of `harpy run` pinned per table (CSV: exact ids, floats compared with a tolerance)
+GOLDEN_RUNS = ("occlusion-short",)
+GOLDEN_COLUMNS = {
+    "tracks": ["t_ns", "frame", "track_id", "x_m", "y_m", "speed_kmh", "direction", "measured"],
+    "windows": ["direction", "lane", "x0_m", "t0_ns", "t1_ns", "vehicles", "flow_vph", "density_vpkm", "speed_kmh"],
+    "crossings": ["t_ns", "id", "line", "direction", "event"],
+}
+
+
+def golden_dir(name: str) -> Path:
+    return ROOT / "golden" / name
+
+
+def make_golden_outputs(name: str) -> None:
+    import tempfile
+
+    import polars as pl
+
+    from harpy.pipeline import RunConfig, run
+
+    with tempfile.TemporaryDirectory() as tmp:
+        run(ROOT / f"{name}.mcap", Path(tmp), RunConfig())
+        g = golden_dir(name)
+        g.mkdir(parents=True, exist_ok=True)
+        for table, cols in GOLDEN_COLUMNS.items():
+            pl.read_parquet(Path(tmp) / f"{table}.parquet").select(cols).write_csv(g / f"{table}.csv", float_precision=9)
+
+
 def make(name: str, out: Path | None = None) -> Path:
     out = Path(out) if out else ROOT / f"{name}.mcap"
     simulate(out, RECORDINGS[name], progress=False)
@@ -38,6 +66,9 @@ def main() -> int:
         lines.append(f"{sha256(p)}  {p.name}")
         print(lines[-1])
     (ROOT / "SHA256SUMS").write_text("\n".join(lines) + "\n")
+    for name in GOLDEN_RUNS:
+        make_golden_outputs(name)
+        print(f"golden outputs of {name}: {golden_dir(name)}")
     return 0
 
 

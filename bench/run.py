@@ -1,0 +1,163 @@
+"""``make bench``: frames per second of decode and of each stage, and peak memory, on a 1080p log.
+
+Reference: decoding alone, measured in the same run; every stage is also given as a ratio to it.
+Peak memory is the peak resident set of a fresh process running the chain up to that stage.
+Also: tracking and statistics alone on synthetic detections with 100 vehicles in view.
+"""
+
+from __future__ import annotations
+
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+CACHE = Path(__file__).resolve().parent / ".cache"
+LOG = CACHE / "bench-1080p.mcap"
+STAGES = ["decode", "telemetry", "stabilise", "detect", "kalman", "gsd_speed", "window_stats"]
+
+
+def make_log() -> Path:
+    if not LOG.exists():
+        from harpy.sim.simulate import SimConfig, simulate
+
+        CACHE.mkdir(exist_ok=True)
+        print(f"simulating {LOG.name} (1920x1080, 30 fps, 20 s) ...", file=sys.stderr, flush=True)
+        simulate(LOG, SimConfig(scenario="highway", duration_s=20.0, seed=11, fps=30.0, width=1920, height=1080),
+                 progress=False)
+    return LOG
+
+
+def _timed_chain(upto: str):
+    """The pipeline's chain cut after ``upto``, each step timed."""
+    from harpy.pipeline import RunConfig, chain, preflight, x_range
+    from streams.reader import LogReader
+
+    cfg = RunConfig(fd=False)
+    reader = LogReader(LOG)
+    steps = chain(cfg, x_range(preflight(reader, None, cfg), cfg))
+    names = [s.name for s in steps]
+    steps = steps[: names.index(upto) + 1] if upto != "decode" else []
+    times = {s.name: 0.0 for s in steps}
+
+    class Timed:
+        def __init__(self, name, inner):
+            self.name, self.inner = name, inner
+
+        def on_item(self, item):
+            t = time.perf_counter()
+            out = self.inner.on_item(item)
+            times[self.name] += time.perf_counter() - t
+            return out
+
+        def on_eof(self):
+            return self.inner.on_eof()
+
+        def snapshot(self):
+            return self.inner.snapshot()
+
+    return reader, steps, times, Timed
+
+
+def stage_process(upto: str) -> dict:
+    from streams.runtime import Runtime
+
+    reader, steps, times, Timed = _timed_chain(upto)
+    rt = Runtime(steps, lambda item: None)
+    rt._logic = [Timed(s.name, lg) if lg is not None else None for s, lg in zip(steps, rt._logic)]
+    for i, s in enumerate(steps):
+        if s.fn is not None:
+            fn = s.fn
+
+            def wrapped(item, fn=fn, name=s.name):
+                t = time.perf_counter()
+                out = fn(item)
+                times[name] += time.perf_counter() - t
+                return out
+            object.__setattr__(s, "fn", wrapped)
+    t = time.perf_counter()
+    rt.run(reader)
+    wall = time.perf_counter() - t
+    return {"frames": rt.frames, "wall_s": wall, "step_s": times, "peak_rss_mb": peak_rss_mb()}
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident set (VmHWM: per address space, so not inherited from the parent)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def tracking_only(n_vehicles: int = 100, n_frames: int = 600) -> float:
+    """ms per frame of kalman + gsd_speed + window_stats with n_vehicles in view (synthetic detections)."""
+    from operators import gsd_speed, kalman, window_stats
+    from schemas.messages import Detections, FrameContext
+
+    rng = np.random.default_rng(0)
+    lanes = np.repeat(np.arange(6), n_vehicles // 6 + 1)[:n_vehicles]
+    y = (lanes - 2.5) * 3.6
+    d = np.where(lanes < 3, 1, -1)
+    x0 = rng.uniform(-100, 100, n_vehicles)
+    v = rng.uniform(15, 35, n_vehicles) * d
+    k = kalman.Config().build(None)
+    g = gsd_speed.Config().build(None)
+    w = window_stats.Config(x_range_m=(-100.0, 100.0), cell_m=50.0).build(None)
+    A = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    total = 0.0
+    for f in range(n_frames):
+        t = f / 30
+        x = (x0 + v * t + 100) % 200 - 100
+        ctx = FrameContext(t_ns=int(t * 1e9), index=f, width=1920, height=1080, altitude_m=150, gsd_m=0.11, fx=1364,
+                           fy=1364, cx=960, cy=540, A_ref=A, gsd_ref_m=0.11)
+        ref = ctx.ground_to_ref(np.stack([x, y], 1))
+        half = np.array([4.5, 1.8]) / 0.11 / 2
+        box = np.concatenate([ref - half, ref + half], 1)
+        det = Detections(ctx=ctx, xyxy=box, xyxy_ref=box, score=np.ones(n_vehicles), cls=np.zeros(n_vehicles))
+        s = time.perf_counter()
+        for item in k.on_item(det)[1:]:
+            for out in g.on_item(item):
+                if hasattr(out, "info"):
+                    w.on_item(out)
+        total += time.perf_counter() - s
+    return total / n_frames * 1000
+
+
+def main() -> int:
+    if len(sys.argv) > 2 and sys.argv[1] == "--stage":
+        print(json.dumps(stage_process(sys.argv[2])))
+        return 0
+    make_log()
+    results = {}
+    for stage in ("decode", "stabilise", "detect", "window_stats"):
+        r = subprocess.run([sys.executable, "-m", "bench.run", "--stage", stage], capture_output=True, text=True, check=True)
+        results[stage] = json.loads(r.stdout.strip().splitlines()[-1])
+    dec = results["decode"]
+    full = results["window_stats"]
+    n = full["frames"]
+    dec_fps = dec["frames"] / dec["wall_s"]
+    print(f"bench log: {LOG.name}, 1920x1080, {n} frames (make bench)")
+    print(f"{'stage':<22} {'frames/s':>10} {'ms/frame':>9} {'x decode':>9} {'peak RSS MB':>12}")
+    print(f"{'decode (reference)':<22} {dec_fps:10.1f} {1000 / dec_fps:9.2f} {1.0:9.2f} {dec['peak_rss_mb']:12.0f}")
+    rss = {"telemetry": results["stabilise"]["peak_rss_mb"], "stabilise": results["stabilise"]["peak_rss_mb"],
+           "detect": results["detect"]["peak_rss_mb"], "kalman": full["peak_rss_mb"], "detection_outputs": full["peak_rss_mb"],
+           "gsd_speed": full["peak_rss_mb"], "track_outputs": full["peak_rss_mb"], "window_stats": full["peak_rss_mb"]}
+    for name, sec in full["step_s"].items():
+        ms = sec / n * 1000
+        print(f"{name:<22} {1000 / ms if ms else float('inf'):10.1f} {ms:9.2f} {ms / (1000 / dec_fps):9.2f} {rss[name]:12.0f}")
+    chain_ms = sum(full["step_s"].values()) / n * 1000
+    no_det = chain_ms - full["step_s"]["detect"] / n * 1000
+    print(f"{'whole chain + decode':<22} {n / full['wall_s']:10.1f} {full['wall_s'] / n * 1000:9.2f} "
+          f"{full['wall_s'] / n * 1000 / (1000 / dec_fps):9.2f} {full['peak_rss_mb']:12.0f}")
+    print(f"{'chain without detect':<22} {1000 / no_det:10.1f} {no_det:9.2f} {no_det / (1000 / dec_fps):9.2f}")
+    ms = tracking_only()
+    print(f"tracking + statistics (kalman, gsd_speed, window_stats) with 100 vehicles in view: {ms:.2f} ms/frame")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

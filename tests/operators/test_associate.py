@@ -1,0 +1,41 @@
+import numpy as np
+import pytest
+
+from operators.associate import associate_distance, associate_iou, iou_batch
+
+CASES = [
+    # (a, b, expected IoU)
+    ([0, 0, 10, 10], [0, 0, 10, 10], 1.0),
+    ([0, 0, 10, 10], [5, 0, 15, 10], 50 / 150),
+    ([0, 0, 10, 10], [10, 10, 20, 20], 0.0),
+    ([0, 0, 10, 10], [2, 2, 4, 4], 4 / 100),
+]
+
+
+@pytest.mark.parametrize("a,b,expected", CASES)
+def test_iou_table(a, b, expected):
+    assert iou_batch(np.array([a], float), np.array([b], float))[0, 0] == pytest.approx(expected)
+
+
+def test_hungarian_takes_the_global_optimum_not_the_greedy_one():
+    tracks = np.array([[0, 0, 10, 10], [6, 0, 16, 10]], float)
+    dets = np.array([[4, 0, 14, 10], [-2, 0, 8, 10]], float)
+    # greedy would give det 0 to track 0 (IoU .43) and leave track 1 with nothing good
+    m, ud, ut = associate_iou(tracks, dets, 0.1)
+    assert sorted(map(tuple, m.tolist())) == [(0, 1), (1, 0)]
+
+
+def test_far_apart_boxes_never_match():
+    m, ud, ut = associate_iou(np.array([[0, 0, 10, 10]], float), np.array([[50, 50, 60, 60]], float), 0.0001)
+    assert len(m) == 0 and ud.tolist() == [0] and ut.tolist() == [0]
+    S_inv = np.linalg.inv(np.eye(2) * 4.0)[None]
+    m, ud, ut = associate_distance(np.array([[0.0, 0.0]]), S_inv, np.array([[3.0, 0.0], [20.0, 0.0]]), 16.0, 8.0)
+    assert m.tolist() == [[0, 0]] and ud.tolist() == [1]
+    m, _, _ = associate_distance(np.array([[0.0, 0.0]]), np.linalg.inv(np.eye(2) * 100.0)[None],
+                                 np.array([[9.0, 0.0]]), 16.0, 8.0)
+    assert len(m) == 0  # inside the chi2 gate but beyond max_gate_m
+
+
+def test_empty_inputs():
+    m, ud, ut = associate_iou(np.zeros((0, 4)), np.array([[0, 0, 1, 1]], float), 0.3)
+    assert len(m) == 0 and ud.tolist() == [0] and len(ut) == 0

@@ -1,0 +1,82 @@
+"""The tracker driven with hand-written detection sequences (ground metres, 10 fps)."""
+
+import pickle
+
+import numpy as np
+import pytest
+
+from operators.kalman import Config
+
+from .helpers import dets_at
+
+
+def drive(cfg, frames, split_at=None):
+    logic = cfg.build(None)
+    out = []
+    for i, d in enumerate(frames):
+        if split_at == i:
+            logic = cfg.build(pickle.loads(pickle.dumps(logic.snapshot())))
+        out.append(logic.on_item(d)[1])
+    return out
+
+
+def straight(speed=25.0, n=40, dt=0.1, y=0.0, x0=-40.0, hide=()):
+    return [dets_at(k * dt, [] if k in hide else [(x0 + speed * k * dt, y)], index=k) for k in range(n)]
+
+
+def test_confirmed_after_min_hits_and_one_id():
+    tr = drive(Config(min_hits=3), straight())
+    assert [len(t) for t in tr[:4]] == [0, 0, 1, 1]
+    ids = {int(i) for t in tr for i in t.id}
+    assert ids == {1}
+    last = tr[-1]
+    assert last.vx_mps[0] == pytest.approx(25.0, abs=0.3) and abs(last.vy_mps[0]) < 0.3
+
+
+def test_occlusion_keeps_the_id_and_coasts():
+    hidden = set(range(15, 27))  # 1.2 s under a tree
+    tr = drive(Config(max_coast_s=2.0), straight(hide=hidden))
+    ids = [t.id.tolist() for t in tr[3:]]
+    assert all(i == [1] for i in ids)
+    coasting = [bool(t.measured[0]) for t in tr[15:27]]
+    assert not any(coasting)
+    # the coasted position follows the motion
+    assert tr[20].x_m[0] == pytest.approx(-40.0 + 25.0 * 2.0, abs=0.5)
+
+
+def test_track_is_dropped_after_max_coast_and_a_new_id_starts():
+    hidden = set(range(10, 40))
+    frames = straight(n=60, hide=hidden)
+    tr = drive(Config(max_coast_s=1.0), frames)
+    assert len(tr[25]) == 0  # dropped 1 s after the last detection
+    assert {int(i) for t in tr[43:] for i in t.id} == {2}
+
+
+def test_tentative_track_that_misses_is_dropped():
+    frames = [dets_at(0.0, [(0, 0)]), dets_at(0.1, []), dets_at(0.2, [(50, 0)]), dets_at(0.3, [(50, 0)]),
+              dets_at(0.4, [(50, 0)])]
+    tr = drive(Config(min_hits=3), frames)
+    assert tr[-1].id.tolist() == [2]  # the clutter detection (id 1) never became a track; ids come from the state
+
+
+def test_side_by_side_vehicles_keep_their_ids():
+    frames = [dets_at(k * 0.1, [(-30 + 30 * k * 0.1, -3.6), (-28 + 29 * k * 0.1, 0.0)], index=k) for k in range(50)]
+    tr = drive(Config(), frames)
+    first = dict(zip(tr[5].id.tolist(), tr[5].y_m.round().tolist()))
+    last = dict(zip(tr[-1].id.tolist(), tr[-1].y_m.round().tolist()))
+    assert first == last
+
+
+def test_stopped_vehicle_stays_put():
+    frames = [dets_at(k * 0.1, [(10.0 if k > 20 else 10.0 - 2.0 * (20 - k) * 0.1, 0.0)], index=k) for k in range(60)]
+    tr = drive(Config(), frames)
+    assert abs(tr[-1].vx_mps[0]) < 0.3 and tr[-1].x_m[0] == pytest.approx(10.0, abs=0.2)
+
+
+@pytest.mark.parametrize("split_at", [2, 13, 21])
+def test_snapshot_resume_equals_uninterrupted(split_at):
+    frames = straight(hide=set(range(15, 20)))
+    a = drive(Config(), frames)
+    b = drive(Config(), frames, split_at=split_at)
+    for x, y in zip(a, b):
+        assert np.array_equal(x.id, y.id) and np.array_equal(x.x_m, y.x_m) and np.array_equal(x.measured, y.measured)

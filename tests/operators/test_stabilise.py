@@ -1,0 +1,59 @@
+"""Registration recovers a known drift of the camera, with vehicles moving through the frame."""
+
+import cv2
+import numpy as np
+import pytest
+
+from operators.stabilise import Config
+from schemas.messages import Frame, GeoFrame
+
+from .helpers import ctx
+
+W, H = 480, 270
+
+
+def texture(seed=0, w=700, h=450):
+    rng = np.random.default_rng(seed)
+    base = rng.integers(0, 255, (h // 8, w // 8), dtype=np.uint8)
+    img = cv2.resize(base, (w, h), interpolation=cv2.INTER_CUBIC).astype(np.float32)
+    img += rng.normal(0, 12, (h, w))
+    img = cv2.GaussianBlur(np.clip(img, 0, 255).astype(np.uint8), (3, 3), 0.8)
+    return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+
+
+def similarity(scale, angle_deg, tx, ty):
+    a = np.radians(angle_deg)
+    return np.array([[scale * np.cos(a), -scale * np.sin(a), tx], [scale * np.sin(a), scale * np.cos(a), ty]])
+
+
+def test_recovers_drift_scale_and_yaw_with_moving_vehicles():
+    world = texture()
+    logic = Config(proc_width=480).build(None)
+    # camera k sees world through M_k (frame px -> world px); A_ref = M_0^-1 M_k
+    M0 = similarity(1.0, 0.0, 100, 80)
+    errs = []
+    for k in range(25):
+        Mk = similarity(1.0 + 0.0008 * k, 0.03 * k, 100 + 0.4 * k, 80 - 0.3 * k)
+        frame = cv2.warpAffine(world, Mk, (W, H), flags=cv2.WARP_INVERSE_MAP | cv2.INTER_LINEAR)
+        frame = frame.copy()
+        for j in range(3):  # vehicles driving through
+            x = int(20 + 12 * k + 90 * j) % W
+            cv2.rectangle(frame, (x, 60 + 60 * j), (x + 22, 68 + 60 * j), (250, 250, 250), -1)
+        gf = logic.on_item(GeoFrame(Frame(t_ns=k * 100_000_000, index=k, image=frame), ctx(k * 0.1, k, W=W, H=H)))[0]
+        A = gf.ctx.A_ref
+        true = np.linalg.inv(np.vstack([M0, [0, 0, 1]])) @ np.vstack([Mk, [0, 0, 1]])
+        corners = np.array([[0, 0], [W, 0], [W, H], [0, H]], float)
+        est = corners @ A[:, :2].T + A[:, 2]
+        ref = corners @ true[:2, :2].T + true[:2, 2]
+        errs.append(np.abs(est - ref).max())
+        assert gf.ctx.reg_ok
+    assert max(errs) < 0.35, f"worst corner error {max(errs):.3f} px"
+
+
+def test_snapshot_holds_plain_arrays():
+    logic = Config(proc_width=480).build(None)
+    img = cv2.warpAffine(texture(), similarity(1, 0, 50, 50), (W, H), flags=cv2.WARP_INVERSE_MAP)
+    logic.on_item(GeoFrame(Frame(t_ns=0, index=0, image=img), ctx(0.0, W=W, H=H)))
+    snap = logic.snapshot()
+    for v in vars(snap).values():
+        assert v is None or isinstance(v, (np.ndarray, float, int))

@@ -1,0 +1,126 @@
+"""`harpy run` end to end on a small recording: every output, determinism, golden outputs, bad telemetry."""
+
+import hashlib
+import json
+import shutil
+import subprocess
+import sys
+
+import polars as pl
+import pytest
+from polars.testing import assert_frame_equal
+
+from harpy.pipeline import RunConfig, load_config, run
+from harpy.sim.recordings import GOLDEN_COLUMNS, golden_dir
+from schemas import mavlink, topics
+from streams.errors import BadInput
+from streams.reader import LogReader
+from streams.writer import LogWriter
+
+OUTPUTS = ["harpy.mcap", "detections.parquet", "tracks.parquet", "vehicles.parquet", "frames.parquet",
+           "crossings.parquet", "windows.parquet", "fd.json", "speed_density.png", "flow_density.png",
+           "time_space.png", "run.json"]
+
+
+@pytest.fixture(scope="module")
+def run_dir(occlusion_short, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "out"
+    run(occlusion_short, out, RunConfig())
+    return out
+
+
+def test_every_output_of_product_md(run_dir):
+    for name in OUTPUTS:
+        assert (run_dir / name).exists(), name
+    tracks = pl.read_parquet(run_dir / "tracks.parquet")
+    for col in ("t_ns", "frame", "track_id", "x0_px", "y0_px", "x1_px", "y1_px", "x_m", "y_m", "speed_kmh",
+                "heading_deg", "direction", "dir_class", "lane", "measured"):
+        assert col in tracks.columns
+    w = pl.read_parquet(run_dir / "windows.parquet")
+    assert {"flow_vph", "density_vpkm", "speed_kmh", "direction", "lane"} <= set(w.columns)
+    rec = json.loads((run_dir / "run.json").read_text())
+    assert rec["status"] == "ok" and rec["input"]["sha256"] and set(rec["outputs"]) == set(OUTPUTS) - {"run.json"}
+    r = LogReader(run_dir / "harpy.mcap")
+    chans = {c.topic: c.schema_name for c in r.channels.values()}
+    assert chans["/harpy/annotations"] == "foxglove.ImageAnnotations"
+    # annotations are stamped with the frame's own timestamp (Foxglove's sync)
+    frames = pl.read_parquet(run_dir / "frames.parquet")["t_ns"].to_list()
+    ann = [m.log_time for m in r.messages(topics={"/harpy/annotations"})]
+    assert ann == frames
+
+
+def test_two_runs_are_byte_identical(run_dir, occlusion_short, tmp_path):
+    other = tmp_path / "again"
+    run(occlusion_short, other, RunConfig())
+    for name in OUTPUTS:
+        a, b = (run_dir / name).read_bytes(), (other / name).read_bytes()
+        if name == "run.json":
+            a, b = json.loads(a), json.loads(b)
+        assert a == b, f"{name} differs between two runs"
+
+
+def test_golden_outputs(run_dir):
+    g = golden_dir("occlusion-short")
+    if not g.exists():
+        pytest.skip("recordings/golden missing: run `make golden`")
+    for table, cols in GOLDEN_COLUMNS.items():
+        got = pl.read_parquet(run_dir / f"{table}.parquet").select(cols)
+        want = pl.read_csv(g / f"{table}.csv", schema=got.schema)
+        # ids and counts exactly; floats to the stated tolerance (CSV keeps 17 digits, polars rounds nothing)
+        assert_frame_equal(got, want, check_exact=False, rel_tol=1e-6, abs_tol=1e-6)
+
+
+def _bad_altitude_log(src, dst, alt_mm):
+    r = LogReader(src)
+    with LogWriter(dst) as w:
+        for ch in r.channels.values():
+            w.add_channel(ch.topic, ch.schema_name, ch.schema_encoding, ch.schema_data, ch.message_encoding)
+        for m in r.messages():
+            data = m.data
+            if m.topic == topics.mavlink_topic("GLOBAL_POSITION_INT"):
+                rec = mavlink.decode(m.data)
+                rec["relative_alt"] = alt_mm
+                data = mavlink.encode(rec)
+            w.write(m.topic, m.log_time, data)
+    return dst
+
+
+def test_absurd_altitude_stops_with_a_clear_message_unless_given(occlusion_short, tmp_path):
+    bad = _bad_altitude_log(occlusion_short, tmp_path / "zero.mcap", 0)
+    r = subprocess.run([sys.executable, "-m", "harpy.cli", "run", str(bad), "-o", str(tmp_path / "o")],
+                       capture_output=True, text=True)
+    assert r.returncode == 1
+    assert r.stderr.count("\n") == 1
+    assert "zero.mcap: /mavlink/GLOBAL_POSITION_INT: absurd relative altitude 0.0 m at log time" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "harpy.cli", "run", str(bad), "-o", str(tmp_path / "o2"), "--altitude", "150",
+                        "--end", "6"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+
+
+def test_config_file_and_bad_config(tmp_path):
+    p = tmp_path / "c.toml"
+    p.write_text("[kalman]\nmax_coast_s = 1.5\n[run]\nwindow_s = 10.0\n")
+    cfg = load_config(str(p))
+    assert cfg.kalman.max_coast_s == 1.5 and cfg.window_s == 10.0
+    p.write_text("[kalmann]\nx = 1\n")
+    with pytest.raises(BadInput, match=r"unknown section \[kalmann\]"):
+        load_config(str(p))
+    p.write_text("[kalman]\nmax_coast = 1\n")
+    with pytest.raises(BadInput, match=r"\[kalman\]"):
+        load_config(str(p))
+
+
+def test_eval_prints_every_key_of_product_md(run_dir, occlusion_short):
+    r = subprocess.run([sys.executable, "-m", "harpy.cli", "eval", str(run_dir), "--truth", str(occlusion_short), "--json"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    need = {"detection": ["precision", "recall", "ap50", "mean_iou", "iou_pct", "map_pct"],
+            "tracking": ["mota", "idf1", "hota", "id_switches"], "speed": ["mae_kmh", "rmse_kmh", "accuracy_pct"],
+            "counts": ["truth", "estimated", "error_pct"],
+            "windows": ["density_mape_pct", "flow_mape_pct", "speed_mape_pct"]}
+    for group, keys in need.items():
+        for k in keys:
+            assert k in res[group], f"{group}.{k}"
+    assert set(res["detection"]["map_pct"]) == {"15", "25", "50", "75"}
+    assert 0 <= res["tracking"]["idf1"] <= 100 and res["speed"]["accuracy_pct"] > 50
