@@ -32,7 +32,7 @@ from streams.runtime import Runtime, Sinks, Step
 from . import __version__
 from .outputs import TrackOutputs, detection_outputs
 
-EDGE_MARGIN_M = 5.0
+EDGE_MARGIN_M = 15.0  # tracks are confirmed a few frames after a vehicle enters: keep the stretch clear of that
 SECTIONS = ("telemetry", "stabilise", "detect", "kalman", "gsd_speed", "window_stats", "run")
 
 

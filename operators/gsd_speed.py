@@ -12,7 +12,8 @@ from the ground frame's x axis), -1 the other way, decided from the track's net 
 once it exceeds ``direction_min_m`` (stable through stop-and-go); ``dir_class`` is the paper's
 left/right/top/bottom class of the image motion.
 
-State: per track, its samples inside the speed window; a track unseen for ``evict_s`` is evicted.
+State: the tracks waiting out the latency, per track its samples inside the widest window; a
+track unseen for ``evict_s`` is evicted.
 """
 
 from __future__ import annotations
@@ -28,7 +29,14 @@ DIR_CLASSES = ("right", "top", "left", "bottom")
 
 @dataclass(frozen=True)
 class Config:
+    """``speed_window_s``: nominal width of the centred speed window, s; ``max_window_s``: widest
+    window (and twice the latency); ``min_travel_m``: distance the window must cover before it
+    stops widening; ``road_angle_deg``: the road axis from the ground frame's x axis;
+    ``direction_min_m``: net displacement that fixes a track's direction."""
+
     speed_window_s: float = 1.0
+    max_window_s: float = 3.0
+    min_travel_m: float = 8.0
     min_span_s: float = 0.3
     road_angle_deg: float = 0.0
     direction_min_m: float = 3.0
@@ -43,6 +51,7 @@ class State:
     hist: dict[int, list[tuple[int, float, float]]] = field(default_factory=dict)  # id -> [(t_ns, x, y)]
     first: dict[int, tuple[float, float]] = field(default_factory=dict)             # id -> first position
     last_seen: dict[int, int] = field(default_factory=dict)
+    pending: list = field(default_factory=list)  # Tracks waiting for the future half of their window
 
 
 def along_across(x: np.ndarray, y: np.ndarray, road_angle_deg: float) -> tuple[np.ndarray, np.ndarray]:
@@ -57,40 +66,76 @@ class Logic:
 
     def snapshot(self) -> State:
         st = self.st
-        return State({k: list(v) for k, v in st.hist.items()}, dict(st.first), dict(st.last_seen))
-
-    def on_eof(self) -> list:
-        return []
+        return State({k: list(v) for k, v in st.hist.items()}, dict(st.first), dict(st.last_seen), list(st.pending))
 
     def on_item(self, tr: Tracks) -> list:
+        cfg, st = self.cfg, self.st
+        t = tr.ctx.t_ns
+        for vid, x, y in zip(tr.id.tolist(), tr.x_m.tolist(), tr.y_m.tolist()):
+            st.hist.setdefault(vid, []).append((t, x, y))
+            st.first.setdefault(vid, (x, y))
+            st.last_seen[vid] = t
+        st.pending.append(tr)
+        lag = int(cfg.max_window_s / 2 * 1e9)
+        out = []
+        while st.pending and st.pending[0].ctx.t_ns <= t - lag:
+            out += self._emit(st.pending.pop(0))
+        self._prune(t)
+        return out
+
+    def on_eof(self) -> list:
+        out = []
+        while self.st.pending:
+            out += self._emit(self.st.pending.pop(0))
+        return out
+
+    def _prune(self, t: int) -> None:
+        st, cfg = self.st, self.cfg
+        oldest = st.pending[0].ctx.t_ns if st.pending else t
+        keep_from = oldest - int(cfg.max_window_s / 2 * 1e9)
+        for vid in sorted(st.hist):
+            h = st.hist[vid]
+            while len(h) > 1 and h[1][0] <= keep_from:
+                h.pop(0)
+        for vid in sorted(k for k, v in st.last_seen.items() if t - v > cfg.evict_s * 1e9):
+            del st.last_seen[vid], st.hist[vid], st.first[vid]
+
+    def _speed(self, h: list, tc: int, vx: float, vy: float) -> float:
+        """Centred windowed speed at tc (km/h) from samples h [(t, x, y)], widening for slow vehicles."""
+        cfg = self.cfg
+        half = cfg.speed_window_s / 2
+        best = None
+        for _ in range(4):
+            lo, hi = tc - int(half * 1e9), tc + int(half * 1e9)
+            inside = [p for p in h if lo <= p[0] <= hi]
+            if len(inside) >= 2:
+                (t0, x0, y0), (t1, x1, y1) = inside[0], inside[-1]
+                span = (t1 - t0) / 1e9
+                dist = float(np.hypot(x1 - x0, y1 - y0))
+                if span >= cfg.min_span_s:
+                    best = dist / span * 3.6
+                    if dist >= cfg.min_travel_m:
+                        break
+            if half >= cfg.max_window_s / 2:
+                break
+            half = min(cfg.max_window_s / 2, half * 2)
+        return best if best is not None else float(np.hypot(vx, vy)) * 3.6
+
+    def _emit(self, tr: Tracks) -> list:
         cfg, st = self.cfg, self.st
         t = tr.ctx.t_ns
         n = len(tr)
         speed = np.zeros(n)
         direction = np.zeros(n, np.int8)
-        win = int(cfg.speed_window_s * 1e9)
         for i, (vid, x, y) in enumerate(zip(tr.id.tolist(), tr.x_m.tolist(), tr.y_m.tolist())):
-            h = st.hist.setdefault(vid, [])
-            h.append((t, x, y))
-            while len(h) > 1 and h[1][0] <= t - win:
-                h.pop(0)
-            st.first.setdefault(vid, (x, y))
-            st.last_seen[vid] = t
-            t0, x0, y0 = h[0]
-            span = (t - t0) / 1e9
-            if span >= cfg.min_span_s:
-                speed[i] = np.hypot(x - x0, y - y0) / span * 3.6
-            else:
-                speed[i] = np.hypot(tr.vx_mps[i], tr.vy_mps[i]) * 3.6
-            fx, fy = st.first[vid]
+            speed[i] = self._speed(st.hist.get(vid, []), t, float(tr.vx_mps[i]), float(tr.vy_mps[i]))
+            fx, fy = st.first.get(vid, (x, y))
             net, _ = along_across(np.array([x - fx]), np.array([y - fy]), cfg.road_angle_deg)
             if abs(net[0]) >= cfg.direction_min_m:
                 direction[i] = 1 if net[0] > 0 else -1
             else:
                 va, _ = along_across(tr.vx_mps[i:i + 1], tr.vy_mps[i:i + 1], cfg.road_angle_deg)
                 direction[i] = 1 if va[0] >= 0 else -1
-        for vid in sorted(k for k, v in st.last_seen.items() if t - v > cfg.evict_s * 1e9):
-            del st.last_seen[vid], st.hist[vid], st.first[vid]
         heading = np.degrees(np.arctan2(tr.vy_mps, tr.vx_mps)) % 360.0
         out = replace(tr, speed_kmh=speed, heading_deg=heading, direction=direction,
                       lane=np.zeros(n, np.int8) if tr.lane is None else tr.lane)

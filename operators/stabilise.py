@@ -1,12 +1,12 @@
 """Stateful: register every frame to the reference frame, so a hovering drone's drift is no motion.
 
-The transform to the reference frame (the first one) is refined every frame by ECC image
-alignment (Evangelidis & Psarakis 2008, OpenCV's ``findTransformECC``) from the previous
-frame's transform, coarse to fine on a blurred grey image ``proc_width`` pixels wide: direct
-alignment is sub-pixel where feature points on road texture are not. Moving vehicles are
-masked out: pixels that changed since the previous frame, once both are aligned, are not used.
-When ECC does not converge, ORB features matched to the reference's and a RANSAC similarity
-start it again. The fitted transform
+Corners of the reference frame (the first one) are followed into every frame by pyramidal
+Lucas-Kanade optical flow, started from where the previous frame's transform puts them, and a
+similarity (rotation, uniform scale, translation) is fitted to the pairs with RANSAC: sub-pixel,
+and a few milliseconds a frame. Moving vehicles are masked out: corners that fall on pixels
+that changed since the previous frame (once both are aligned) are not used, and what moves
+anyway is a RANSAC outlier. When too few corners agree, ORB features matched to the
+reference's start it again. The fitted transform
 ``A_ref`` maps this frame's pixels to the reference's; its scale follows the altitude drift, so
 the ground frame of the run is the reference frame at the reference altitude's GSD.
 
@@ -36,6 +36,7 @@ class Config:
     ransac_px: float = 1.5
     min_inliers: int = 40
     motion_threshold: int = 18
+    corners: int = 400
 
     def build(self, state: "State | None") -> "Logic":
         return Logic(self, state or State())
@@ -49,6 +50,7 @@ class State:
     last_A: np.ndarray | None = None       # 2x3, frame px -> reference px (full resolution)
     prev_gray: np.ndarray | None = None    # previous frame in reference coordinates, proc scale
     ref_gray: np.ndarray | None = None     # the reference frame, proc scale
+    ref_corners: np.ndarray | None = None  # (N, 2) float32 corners of the reference, proc scale
 
 
 class Logic:
@@ -60,7 +62,8 @@ class Logic:
     def snapshot(self) -> State:
         s = self.st
         cp = lambda a: None if a is None else a.copy()  # noqa: E731
-        return State(cp(s.ref_pts), cp(s.ref_desc), s.gsd_ref_m, cp(s.last_A), cp(s.prev_gray), cp(s.ref_gray))
+        return State(cp(s.ref_pts), cp(s.ref_desc), s.gsd_ref_m, cp(s.last_A), cp(s.prev_gray), cp(s.ref_gray),
+                     cp(s.ref_corners))
 
     def on_eof(self) -> list:
         return []
@@ -83,6 +86,8 @@ class Logic:
         if st.ref_pts is None:
             st.ref_pts, st.ref_desc = self._features(gray, None)
             st.ref_gray = gray
+            c = cv2.goodFeaturesToTrack(gray, maxCorners=cfg.corners, qualityLevel=0.01, minDistance=8)
+            st.ref_corners = np.zeros((0, 2), np.float32) if c is None else c.reshape(-1, 2).astype(np.float32)
             st.gsd_ref_m = gf.ctx.gsd_m
             st.last_A = np.array([[1.0, 0, 0], [0, 1.0, 0]])
             st.prev_gray = gray
@@ -96,11 +101,11 @@ class Logic:
         # mask in this frame's coordinates
         mask = cv2.warpAffine(1 - moving, cv2.invertAffineTransform(A_proc), (gray.shape[1], gray.shape[0]),
                               flags=cv2.INTER_NEAREST, borderValue=1).astype(np.uint8) * 255
-        A, inliers, ok = self._ecc(gray, mask, st.last_A, S)
+        A, inliers, ok = self._lk(gray, moving, st.last_A, S)
         if not ok:
             A, inliers, ok = self._orb_ransac(gray, mask, S)
             if ok:
-                A2, inl2, ok2 = self._ecc(gray, mask, A, S)
+                A2, inl2, ok2 = self._lk(gray, moving, A, S)
                 if ok2:
                     A, inliers = A2, inl2
         if ok:
@@ -111,28 +116,33 @@ class Logic:
         ctx = replace(gf.ctx, A_ref=st.last_A.copy(), reg_ok=ok, reg_inliers=inliers, gsd_ref_m=st.gsd_ref_m)
         return [GeoFrame(gf.frame, ctx)]
 
-    def _ecc(self, gray, mask, A0, S):
-        """ECC refinement from A0 (full-resolution 2x3), coarse to fine; (A, masked pixels used, ok)."""
-        st = self.st
-        A_proc = (S @ np.vstack([A0, [0, 0, 1]]) @ np.linalg.inv(S))[:2].astype(np.float32)
-        # ECC warps the input (this frame) into the template (reference) with the inverse map
-        warp = cv2.invertAffineTransform(A_proc).astype(np.float32)
-        try:
-            for level in (2, 1):
-                f = 1.0 / level
-                tmpl = cv2.resize(st.ref_gray, None, fx=f, fy=f, interpolation=cv2.INTER_AREA) if level > 1 else st.ref_gray
-                inp = cv2.resize(gray, None, fx=f, fy=f, interpolation=cv2.INTER_AREA) if level > 1 else gray
-                wl = warp.copy()
-                wl[:, 2] *= f
-                _, wl = cv2.findTransformECC(tmpl, inp, wl, cv2.MOTION_AFFINE,
-                                             (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 1e-5), None, 1)
-                wl[:, 2] /= f
-                warp = wl
-        except cv2.error:
+    def _lk(self, gray, moving, A0, S):
+        """Follow the reference corners into this frame from A0's guess; (A, inliers, ok)."""
+        cfg, st = self.cfg, self.st
+        ref = st.ref_corners
+        if ref is None or len(ref) < cfg.min_inliers:
             return None, 0, False
-        M = cv2.invertAffineTransform(warp)
+        A_proc = (S @ np.vstack([A0, [0, 0, 1]]) @ np.linalg.inv(S))[:2]
+        inv = cv2.invertAffineTransform(A_proc)
+        guess = (ref @ inv[:, :2].T + inv[:, 2]).astype(np.float32)
+        h, w = gray.shape
+        # corners on moving pixels (in reference coordinates) are not used
+        ri = np.clip(ref[:, 1].astype(int), 0, h - 1)
+        ci = np.clip(ref[:, 0].astype(int), 0, w - 1)
+        still = moving[ri, ci] == 0
+        cur, status, _ = cv2.calcOpticalFlowPyrLK(st.ref_gray, gray, ref[still].reshape(-1, 1, 2), guess[still].reshape(-1, 1, 2),
+                                                 winSize=(15, 15), maxLevel=2, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+                                                 criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.01))
+        good = status.ravel() == 1
+        src, dst = cur.reshape(-1, 2)[good], ref[still][good]
+        if len(src) < cfg.min_inliers:
+            return None, 0, False
+        M, inl = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=0.5 * cfg.ransac_px,
+                                             maxIters=1000, confidence=0.999, refineIters=10)
+        if M is None or int(inl.sum()) < cfg.min_inliers:
+            return None, 0, False
         A = (np.linalg.inv(S) @ np.vstack([M, [0, 0, 1]]) @ S)[:2]
-        return A, int(mask.sum() // 255) if mask is not None else 0, True
+        return A, int(inl.sum()), True
 
     def _orb_ransac(self, gray, mask, S):
         cfg, st = self.cfg, self.st

@@ -321,7 +321,8 @@ class DensityLogic:
 class Config:
     """The ``window_stats`` step: Edie windows, count lines and per-frame density over one road stretch.
 
-    ``count_lines_m`` defaults to the stretch's two ends and its middle; ``prefix`` names the
+    ``count_lines_m`` defaults to three lines at 15%, 50% and 85% of the stretch (clear of its
+    ends, where tracks are still being confirmed); ``prefix`` names the
     tables (``truth_`` for the reference computed from the simulator's truth).
     """
 
@@ -335,7 +336,8 @@ class Config:
 
     def parts(self):
         x0, x1 = self.x_range_m
-        lines = self.count_lines_m if self.count_lines_m is not None else (x0, 0.5 * (x0 + x1), x1)
+        L = x1 - x0
+        lines = self.count_lines_m if self.count_lines_m is not None else (x0 + 0.15 * L, x0 + 0.5 * L, x0 + 0.85 * L)
         return (EdieConfig(self.x_range_m, self.cell_m, self.window_s, self.max_gap_s, self.origin_ns, self.prefix + TABLE),
                 CountConfig(tuple(lines), self.max_gap_s, self.prefix + "crossings"),
                 DensityConfig(self.x_range_m, self.prefix + "frames"))

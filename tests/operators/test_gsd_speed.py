@@ -26,28 +26,56 @@ def tracks(t_s, ids, xs, ys, vx=0.0):
                   xyxy=np.zeros((n, 4)), measured=np.ones(n, bool))
 
 
-def test_speed_over_the_window_direction_and_samples():
-    logic = Config(speed_window_s=1.0).build(None)
-    out = None
-    for k in range(30):
-        t = k / 30
-        out = logic.on_item(tracks(t, [1, 2], [20.0 * t, 50.0 - 10.0 * t], [0.0, 5.0], vx=0.0))
-    tr, samples = out
-    assert tr.speed_kmh[0] == pytest.approx(72.0, rel=1e-9) and tr.speed_kmh[1] == pytest.approx(36.0, rel=1e-9)
-    assert tr.direction.tolist() == [1, -1]
-    assert samples.x_m.tolist() == tr.x_m.tolist() and samples.direction.tolist() == [1, -1]
+def run(cfg, items):
+    logic = cfg.build(None)
+    out = []
+    for it in items:
+        out += logic.on_item(it)
+    return out + logic.on_eof()
+
+
+def test_speed_over_a_centred_window_with_latency():
+    cfg = Config(speed_window_s=1.0, max_window_s=3.0)
+    items = [tracks(k / 30, [1, 2], [20.0 * k / 30, 50.0 - 10.0 * k / 30], [0.0, 5.0]) for k in range(150)]
+    logic = cfg.build(None)
+    first_out = next(k for k, it in enumerate(items) if logic.on_item(it))
+    assert first_out == 45  # 1.5 s of latency at 30 fps
+    out = run(cfg, items)
+    trs = [o for o in out if isinstance(o, Tracks)]
+    assert [t.ctx.t_ns for t in trs] == [it.ctx.t_ns for it in items]  # every frame, in order
+    mid = trs[75]
+    assert mid.speed_kmh[0] == pytest.approx(72.0, rel=1e-9) and mid.speed_kmh[1] == pytest.approx(36.0, rel=1e-9)
+    assert mid.direction.tolist() == [1, -1]
+    samples = [o for o in out if not isinstance(o, Tracks)][75]
+    assert samples.x_m.tolist() == mid.x_m.tolist() and samples.direction.tolist() == [1, -1]
     assert samples.info["altitude_m"] == 150.0
 
 
+def test_centred_window_does_not_lag_behind_braking():
+    # 30 m/s braking at 3 m/s^2: the true speed at the frame, not the speed of 0.5 s before
+    xs = [30 * t - 1.5 * t * t for t in (k / 30 for k in range(180))]
+    out = run(Config(), [tracks(k / 30, [1], [x], [0.0]) for k, x in enumerate(xs)])
+    trs = [o for o in out if isinstance(o, Tracks)]
+    t = 90 / 30
+    assert trs[90].speed_kmh[0] == pytest.approx((30 - 3 * t) * 3.6, abs=0.2)
+
+
+def test_slow_vehicles_get_a_wider_window():
+    rng = np.random.default_rng(0)
+    xs = [1.0 * k / 30 + rng.normal(0, 0.05) for k in range(300)]  # 3.6 km/h with 5 cm jitter
+    out = run(Config(), [tracks(k / 30, [1], [x], [0.0]) for k, x in enumerate(xs)])
+    sp = np.array([o.speed_kmh[0] for o in out if isinstance(o, Tracks)][60:240])
+    assert np.abs(sp - 3.6).max() < 0.6
+
+
 def test_road_angle_rotates_the_along_axis():
-    logic = Config(road_angle_deg=90.0).build(None)
-    for k in range(10):
-        _, s = logic.on_item(tracks(k * 0.1, [1], [0.0], [2.0 * k]))
+    out = run(Config(road_angle_deg=90.0), [tracks(k * 0.1, [1], [0.0], [2.0 * k]) for k in range(10)])
+    s = [o for o in out if not isinstance(o, Tracks)][-1]
     assert s.x_m[0] == pytest.approx(18.0) and s.direction[0] == 1
 
 
 def test_evicts_tracks_it_no_longer_sees():
-    logic = Config(evict_s=1.0).build(None)
+    logic = Config(evict_s=1.0, max_window_s=0.2).build(None)
     logic.on_item(tracks(0.0, [7], [0.0], [0.0]))
     logic.on_item(tracks(2.0, [8], [0.0], [0.0]))
     assert set(logic.st.hist) == {8}
