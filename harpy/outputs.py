@@ -69,7 +69,7 @@ class TrackOutputs:
 @dataclass
 class TrackOutputsState:
     trails: dict[int, list[tuple[int, float, float]]] = field(default_factory=dict)  # id -> [(t, u, v)]
-    summary: dict[int, list] = field(default_factory=dict)  # id -> [first_ns, last_ns, path_m, speed_sum, n, dir_sum, x, y]
+    summary: dict[int, list] = field(default_factory=dict)  # id -> [first_ns, last_ns, path_m, speed_sum, n, dir_sum, x, y, lane]
 
 
 class TrackOutputsLogic:
@@ -116,12 +116,14 @@ class TrackOutputsLogic:
             ann.texts.append(txt)
             s = st.summary.get(vid)
             if s is None:
-                s = st.summary[vid] = [t, t, 0.0, 0.0, 0, 0, float(tr.x_m[i]), float(tr.y_m[i])]
+                s = st.summary[vid] = [t, t, 0.0, 0.0, 0, 0, float(tr.x_m[i]), float(tr.y_m[i]), 0]
             s[2] += float(np.hypot(tr.x_m[i] - s[6], tr.y_m[i] - s[7]))
             s[1], s[6], s[7] = t, float(tr.x_m[i]), float(tr.y_m[i])
             s[3] += float(tr.speed_kmh[i])
             s[4] += 1
             s[5] += int(tr.direction[i])
+            if tr.lane[i]:
+                s[8] = int(tr.lane[i])  # the lane it was last seen in
         _stamp(ann, t)
         out = [TableRows("tracks", cols),
                McapOut(ANNOTATIONS, topics.SCHEMA_ANNOTATIONS, "protobuf", foxglove.descriptor_set(topics.SCHEMA_ANNOTATIONS),
@@ -143,7 +145,7 @@ class TrackOutputsLogic:
         rows = {"track_id": [], "first_t_ns": [], "last_t_ns": [], "duration_s": [], "path_m": [], "mean_speed_kmh": [],
                 "direction": [], "lane": [], "samples": []}
         for vid in ids:
-            first, last, path, ssum, n, dsum, _, _ = st.summary.pop(vid)
+            first, last, path, ssum, n, dsum, _, _, lane = st.summary.pop(vid)
             rows["track_id"].append(vid)
             rows["first_t_ns"].append(first)
             rows["last_t_ns"].append(last)
@@ -151,7 +153,7 @@ class TrackOutputsLogic:
             rows["path_m"].append(path)
             rows["mean_speed_kmh"].append(ssum / n)
             rows["direction"].append(1 if dsum >= 0 else -1)
-            rows["lane"].append(0)
+            rows["lane"].append(lane)
             rows["samples"].append(n)
         rows["direction"] = np.array(rows["direction"], np.int8)
         rows["lane"] = np.array(rows["lane"], np.int8)

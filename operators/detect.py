@@ -90,6 +90,14 @@ class MotionLogic:
         return cv2.warpAffine(gf.frame.image, A[:2], (int(round(W * s)), int(round(H * s))), flags=cv2.INTER_AREA,
                               borderMode=cv2.BORDER_REPLICATE)
 
+    def _valid(self, gf: GeoFrame, shape) -> np.ndarray:
+        """Pixels of the reference frame that this frame actually sees (the drone drifted), less 3 px."""
+        s = self.st.scale
+        A = np.diag([s, s, 1.0]) @ np.vstack([gf.ctx.A_ref, [0, 0, 1]])
+        ones = np.full((gf.frame.height, gf.frame.width), 255, np.uint8)
+        v = cv2.warpAffine(ones, A[:2], (shape[1], shape[0]), flags=cv2.INTER_NEAREST, borderValue=0)
+        return cv2.erode(v, np.ones((7, 7), np.uint8)) > 0
+
     def on_item(self, gf: GeoFrame) -> list:
         st, cfg = self.st, self.cfg
         if st.scale is None:
@@ -181,6 +189,7 @@ class MotionLogic:
         st, cfg = self.st, self.cfg
         img = self._warp(gf)
         m, changed = self.foreground(img)
+        m[~self._valid(gf, m.shape)] = 0  # replicated borders are not the road
         px_m = gf.ctx.gsd_ref_m / st.scale
         n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
         boxes, scores = [], []

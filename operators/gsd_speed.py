@@ -12,6 +12,12 @@ from the ground frame's x axis), -1 the other way, decided from the track's net 
 once it exceeds ``direction_min_m`` (stable through stop-and-go); ``dir_class`` is the paper's
 left/right/top/bottom class of the image motion.
 
+Lanes are inferred from the trajectories: the lateral positions of moving tracks are
+histogrammed per direction (``lane_bin_m`` bins) until ``lane_samples`` have been seen, then the
+histogram's peaks at least ``min_lane_gap_m`` apart become the lane centres, frozen for the rest
+of the run; a sample within ``max_lane_offset_m`` of a centre gets its lane (1 = the rightmost in
+the direction of travel), otherwise 0, as does every sample before the lanes are known.
+
 State: the tracks waiting out the latency, per track its samples inside the widest window; a
 track unseen for ``evict_s`` is evicted.
 """
@@ -41,6 +47,10 @@ class Config:
     road_angle_deg: float = 0.0
     direction_min_m: float = 3.0
     evict_s: float = 5.0
+    lane_samples: int = 1500
+    lane_bin_m: float = 0.25
+    min_lane_gap_m: float = 2.6
+    max_lane_offset_m: float = 1.6
 
     def build(self, state: "State | None") -> "Logic":
         return Logic(self, state or State())
@@ -52,6 +62,9 @@ class State:
     first: dict[int, tuple[float, float]] = field(default_factory=dict)             # id -> first position
     last_seen: dict[int, int] = field(default_factory=dict)
     pending: list = field(default_factory=list)  # Tracks waiting for the future half of their window
+    lane_hist: dict[int, dict[int, int]] = field(default_factory=dict)  # direction -> bin -> count
+    lane_n: dict[int, int] = field(default_factory=dict)
+    lane_centres: dict[int, list[float]] = field(default_factory=dict)  # direction -> centres, lane 1 first
 
 
 def along_across(x: np.ndarray, y: np.ndarray, road_angle_deg: float) -> tuple[np.ndarray, np.ndarray]:
@@ -66,7 +79,52 @@ class Logic:
 
     def snapshot(self) -> State:
         st = self.st
-        return State({k: list(v) for k, v in st.hist.items()}, dict(st.first), dict(st.last_seen), list(st.pending))
+        return State({k: list(v) for k, v in st.hist.items()}, dict(st.first), dict(st.last_seen), list(st.pending),
+                     {d: dict(h) for d, h in st.lane_hist.items()}, dict(st.lane_n),
+                     {d: list(c) for d, c in st.lane_centres.items()})
+
+    def _lanes(self, across: np.ndarray, direction: np.ndarray, speed: np.ndarray) -> np.ndarray:
+        """Lane of each sample (0 while the lanes are not known yet); learns the lanes first."""
+        cfg, st = self.cfg, self.st
+        for d in (1, -1):
+            if d in st.lane_centres:
+                continue
+            m = (direction == d) & (speed > 5.0)
+            h = st.lane_hist.setdefault(d, {})
+            for b in np.floor(across[m] / cfg.lane_bin_m).astype(int).tolist():
+                h[b] = h.get(b, 0) + 1
+            st.lane_n[d] = st.lane_n.get(d, 0) + int(m.sum())
+            if st.lane_n[d] >= cfg.lane_samples:
+                st.lane_centres[d] = self._peaks(h, d)
+        lanes = np.zeros(len(across), np.int8)
+        for d, centres in st.lane_centres.items():
+            if not centres:
+                continue
+            c = np.array(centres)
+            m = direction == d
+            dist = np.abs(across[m, None] - c[None, :])
+            k = dist.argmin(1)
+            lanes[m] = np.where(dist[np.arange(len(k)), k] <= cfg.max_lane_offset_m, k + 1, 0)
+        return lanes
+
+    def _peaks(self, h: dict[int, int], d: int) -> list[float]:
+        cfg = self.cfg
+        if not h:
+            return []
+        lo, hi = min(h), max(h)
+        counts = np.array([h.get(b, 0) for b in range(lo, hi + 1)], float)
+        smooth = np.convolve(counts, np.ones(5) / 5, mode="same")
+        order = np.argsort(-smooth, kind="stable")
+        gap = cfg.min_lane_gap_m / cfg.lane_bin_m
+        peaks: list[int] = []
+        for i in order:
+            if smooth[i] < 0.1 * smooth[order[0]]:
+                break
+            if all(abs(i - p) >= gap for p in peaks):
+                peaks.append(int(i))
+        centres = sorted((lo + p + 0.5) * cfg.lane_bin_m for p in peaks)
+        # lane 1 is the rightmost in the direction of travel: lowest y going +x, highest going -x
+        return centres if d > 0 else centres[::-1]
 
     def on_item(self, tr: Tracks) -> list:
         cfg, st = self.cfg, self.st
@@ -137,9 +195,9 @@ class Logic:
                 va, _ = along_across(tr.vx_mps[i:i + 1], tr.vy_mps[i:i + 1], cfg.road_angle_deg)
                 direction[i] = 1 if va[0] >= 0 else -1
         heading = np.degrees(np.arctan2(tr.vy_mps, tr.vx_mps)) % 360.0
-        out = replace(tr, speed_kmh=speed, heading_deg=heading, direction=direction,
-                      lane=np.zeros(n, np.int8) if tr.lane is None else tr.lane)
-        along, _ = along_across(tr.x_m, tr.y_m, cfg.road_angle_deg)
+        along, across = along_across(tr.x_m, tr.y_m, cfg.road_angle_deg)
+        lanes = self._lanes(across, direction, speed) if n else np.zeros(0, np.int8)
+        out = replace(tr, speed_kmh=speed, heading_deg=heading, direction=direction, lane=lanes)
         ctx = tr.ctx
         info = {"frame": ctx.index, "altitude_m": ctx.altitude_m, "gsd_m_per_px": ctx.gsd_m,
                 "reg_scale": float(np.sqrt(abs(np.linalg.det(ctx.A_ref[:, :2])))), "reg_ok": ctx.reg_ok}

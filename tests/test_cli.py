@@ -28,8 +28,7 @@ def test_every_command_has_help_with_units(cmd):
     assert r.returncode == 0 and "usage: harpy " + cmd in r.stdout
 
 
-@pytest.mark.parametrize("args", [["pack", "v.mp4", "-o", "x.mcap"], ["run", "x.mcap", "-o", "d"], ["fd", "d"],
-                                  ["eval", "d", "--truth", "x.mcap"]])
+@pytest.mark.parametrize("args", [["pack", "v.mp4", "-o", "x.mcap"]])
 def test_commands_not_built_yet_say_so(args, capsys):
     assert main(args) == 2
     err = capsys.readouterr().err
@@ -64,3 +63,18 @@ def test_errors_are_one_line(tmp_path):
     assert r.returncode == 1 and "not an MCAP file" in r.stderr and r.stderr.count("\n") == 1
     r = harpy("simulate", tmp_path / "x.mcap", "--duration", "-1")
     assert r.returncode == 1 and "--duration" in r.stderr and not (tmp_path / "x.mcap").exists()
+
+
+def test_fd_fits_a_table_from_the_command_line(tmp_path):
+    import numpy as np
+
+    k = np.linspace(2, 120, 200)
+    v = 110 / (1 + (k / 30) ** 2.5) ** (2 / 2.5)
+    p = tmp_path / "loops.csv"
+    p.write_text("flow,density,speed\n" + "\n".join(f"{a * b:.3f},{a:.3f},{b:.3f}" for a, b in zip(k, v)))
+    r = harpy("fd", p, "--flow", "flow", "--density", "density", "--speed", "speed", "--model", "s3", "--boot", 5)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)["table"]["models"]["s3"]
+    assert abs(res["free_flow_speed_kmh"] - 110) < 1 and abs(res["critical_density_vpkm"] - 30) < 1
+    r = harpy("fd", p, "--model", "quadratic")
+    assert r.returncode == 1 and "known models" in r.stderr

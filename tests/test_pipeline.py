@@ -59,6 +59,22 @@ def test_two_runs_are_byte_identical(run_dir, occlusion_short, tmp_path):
         assert a == b, f"{name} differs between two runs"
 
 
+def test_same_outputs_whatever_the_thread_count(occlusion_short, tmp_path):
+    import cv2
+
+    outs = []
+    before = cv2.getNumThreads()
+    try:
+        for n in (1, 2):
+            cv2.setNumThreads(n)
+            d = tmp_path / f"t{n}"
+            run(occlusion_short, d, RunConfig(fd=False), end_s=5.0)
+            outs.append({name: (d / name).read_bytes() for name in ("tracks.parquet", "windows.parquet", "harpy.mcap")})
+    finally:
+        cv2.setNumThreads(before)
+    assert outs[0] == outs[1]
+
+
 def test_golden_outputs(run_dir):
     g = golden_dir("occlusion-short")
     if not g.exists():

@@ -83,3 +83,24 @@ def test_evicts_tracks_it_no_longer_sees():
 
 def test_direction_classes():
     assert dir_class(np.array([0.0, 90.0, 180.0, 270.0, 359.0])) == ["right", "top", "left", "bottom", "right"]
+
+
+def test_lanes_are_inferred_from_the_trajectories():
+    cfg = Config(lane_samples=300)
+    ys = {1: -8.7, 2: -5.1, 3: -1.5}  # direction +1 drives on the -y side: lane 1 is the outermost
+    items = []
+    for k in range(200):
+        t = k / 10
+        ids, xs, yy = [], [], []
+        for lane, y in ys.items():
+            ids += [10 * lane, 10 * lane + 1]
+            xs += [-80 + 20 * t, -40 + 20 * t]
+            yy += [y + 0.1 * np.sin(k + lane), y - 0.1 * np.sin(k)]
+        ids.append(99); xs.append(80 - 25 * t); yy.append(5.1)  # one westbound lane
+        items.append(tracks(t, ids, xs, yy))
+    out = run(cfg, items)
+    last = [o for o in out if isinstance(o, Tracks)][-1]
+    got = dict(zip(last.id.tolist(), last.lane.tolist()))
+    assert got[10] == got[11] == 1 and got[20] == 2 and got[30] == 3
+    first = [o for o in out if isinstance(o, Tracks)][0]
+    assert set(first.lane.tolist()) == {0}  # unknown until enough samples
