@@ -8,9 +8,7 @@ from pathlib import Path
 
 from streams.errors import HarpyError
 
-NOT_BUILT = {
-    "pack": "packing real drone video and flight logs is not built yet (issue #4)",
-}
+NOT_BUILT: dict[str, str] = {}
 
 
 def _resolution(s: str) -> tuple[int, int]:
@@ -51,15 +49,23 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("log", metavar="LOG.mcap")
     i.add_argument("--json", action="store_true", help="print one JSON object")
 
-    k = sub.add_parser("pack", help="pack drone video and a flight log into a Harpy log (not built yet)")
+    k = sub.add_parser("pack", help="pack a drone's video (H.264/H.265) and its telemetry into a Harpy log",
+                       description="Repack VIDEO losslessly into /camera/video (Annex B, no re-encoding) with one "
+                       "telemetry source (MAVLink tlog or DJI SRT) into OUT.mcap, written atomically.")
     k.add_argument("video", metavar="VIDEO")
     k.add_argument("-o", dest="out", required=True, metavar="OUT.mcap")
     g = k.add_mutually_exclusive_group()
-    g.add_argument("--tlog"); g.add_argument("--dataflash"); g.add_argument("--srt")
-    k.add_argument("--camera"); k.add_argument("--focal-mm", type=float); k.add_argument("--sensor-mm")
-    k.add_argument("--altitude", type=float)
+    g.add_argument("--tlog", help="MAVLink telemetry log (.tlog)")
+    g.add_argument("--dataflash", help="ArduPilot dataflash log (.bin) (not packed yet)")
+    g.add_argument("--srt", help="DJI subtitle telemetry (.SRT)")
+    k.add_argument("--camera", help="camera model from the table (dji-mavic-3e, dji-mavic-2-pro, ...)")
+    k.add_argument("--focal-mm", type=float, help="true focal length, mm")
+    k.add_argument("--sensor-mm", help="active sensor area WxH, mm (e.g. 17.3x9.73)")
+    k.add_argument("--altitude", type=float, help="height above ground, m, when the telemetry has none")
     g2 = k.add_mutually_exclusive_group()
-    g2.add_argument("--start"); g2.add_argument("--offset", type=float)
+    g2.add_argument("--start", help="UTC time of the first frame, ISO 8601")
+    g2.add_argument("--offset", type=float, help="s after the telemetry's first message at which the video starts")
+    k.add_argument("--reencode", action="store_true", help="re-encode with libx264 without B-frames (Foxglove can play it)")
 
     r = sub.add_parser("run", help="replay a log through the pipeline: tracks, speeds, windows, FD, plots",
                        description="Replay a log through stabilise, detect, associate+kalman, gsd_speed and "
@@ -107,6 +113,17 @@ def _simulate(a) -> int:
                                     height=h, altitude_m=a.altitude, crf=a.crf))
     print(f"{a.out}: {res['frames']} frames, {res['vehicles_seen']} vehicles seen, rendered and encoded in "
           f"{res['render_s']:.1f} s ({res['frames'] / max(res['render_s'], 1e-9):.1f} fps)")
+    return 0
+
+
+def _pack(a) -> int:
+    from harpy.pack.pack import PackArgs, pack
+
+    res = pack(PackArgs(video=a.video, out=a.out, tlog=a.tlog, dataflash=a.dataflash, srt=a.srt, camera=a.camera,
+                        focal_mm=a.focal_mm, sensor_mm=a.sensor_mm, altitude_m=a.altitude, start=a.start,
+                        offset_s=a.offset, reencode=a.reencode))
+    print(f"{a.out}: {res['frames']} {res['codec']} frames{' with B-frames' if res['b_frames'] else ''}, "
+          f"{res['messages']} {res['telemetry']} messages, video starts {res['start']}, camera from {res['camera']}")
     return 0
 
 
@@ -181,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.cmd in NOT_BUILT:
             print(f"harpy {args.cmd}: {NOT_BUILT[args.cmd]}", file=sys.stderr)
             return 2
-        return {"simulate": _simulate, "info": _info, "run": _run, "fd": _fd, "eval": _eval,
+        return {"simulate": _simulate, "info": _info, "pack": _pack, "run": _run, "fd": _fd, "eval": _eval,
                 "demo": _demo}[args.cmd](args)
     except HarpyError as e:
         print(f"harpy {args.cmd}: {e}", file=sys.stderr)

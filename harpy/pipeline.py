@@ -69,22 +69,14 @@ def load_config(path: str | None, altitude_m: float | None = None, detector: str
         for section, values in data.items():
             if section not in SECTIONS:
                 raise BadInput(f"{path}: unknown section [{section}]; known: {', '.join(SECTIONS)}")
-            if section == "run":
-                try:
-                    cfg = dataclasses.replace(cfg, **{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
-                except TypeError as e:
-                    raise BadInput(f"{path}: [run]: {e}") from None
-                continue
-            if section == "window_stats":
-                section, values = "run", values
-                cfg = dataclasses.replace(cfg, **{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
-                continue
+            values = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
             try:
-                sub = dataclasses.replace(getattr(cfg, section), **{k: tuple(v) if isinstance(v, list) else v
-                                                                      for k, v in values.items()})
+                if section in ("run", "window_stats"):  # the run's own fields: window_s, cell_m, x_range_m, fd
+                    cfg = dataclasses.replace(cfg, **values)
+                else:
+                    cfg = dataclasses.replace(cfg, **{section: dataclasses.replace(getattr(cfg, section), **values)})
             except TypeError as e:
                 raise BadInput(f"{path}: [{section}]: {e}") from None
-            cfg = dataclasses.replace(cfg, **{section: sub})
     if altitude_m is not None:
         if not (np.isfinite(altitude_m) and altitude_m > 0):
             raise BadInput(f"--altitude must be a positive number of metres, got {altitude_m}")

@@ -167,7 +167,7 @@ class Runtime:
                 dec = self._decoders[m.topic] = VideoDecoder(pkt.fmt, m.topic, self.source)
             if is_keyframe(pkt.data, "h264" if pkt.fmt == "h264" else "h265"):
                 self.keyframe_time[m.topic] = m.log_time
-            decoded = dec.decode(pkt.data, m.log_time)
+            decoded = dec.decode(pkt.data, pkt.t_ns)  # presentation time (log time is decode order)
         else:  # still images
             import cv2
             import numpy as np

@@ -140,3 +140,18 @@ def test_eval_prints_every_key_of_product_md(run_dir, occlusion_short):
             assert k in res[group], f"{group}.{k}"
     assert set(res["detection"]["map_pct"]) == {"15", "25", "50", "75"}
     assert 0 <= res["tracking"]["idf1"] <= 100 and res["speed"]["accuracy_pct"] > 50
+
+
+def test_truncated_log_keeps_everything_processed(occlusion_short, tmp_path):
+    from .conftest import truncated_copy
+
+    cut = truncated_copy(occlusion_short, tmp_path / "cut.mcap", 0.6)
+    out = tmp_path / "o"
+    r = subprocess.run([sys.executable, "-m", "harpy.cli", "run", str(cut), "-o", str(out)], capture_output=True, text=True)
+    assert r.returncode == 1 and r.stderr.count("\n") == 1
+    assert "cut.mcap: damaged at byte" in r.stderr and "last good log time" in r.stderr
+    rec = json.loads((out / "run.json").read_text())
+    assert rec["status"] == "failed" and "damaged at byte" in rec["error"]
+    tracks = pl.read_parquet(out / "tracks.parquet")
+    assert len(tracks) > 0 and tracks["t_ns"].max() < LogReader(occlusion_short).end_time
+    assert len(list(LogReader(out / "harpy.mcap").messages(topics={"/harpy/annotations"}))) > 0
