@@ -40,7 +40,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--resolution", type=_resolution, default=(1920, 1080), help="frame size WxH, px (default 1920x1080)")
     s.add_argument("--altitude", type=float, default=None, help="hover altitude above ground, m (default: the scenario's)")
     s.add_argument("--crf", type=int, default=23, help="libx264 constant rate factor: lower = better and bigger (default 23)")
-    s.add_argument("--export-dir", default=None, help="also write flight.mp4/.tlog/.SRT as a drone would (issue #4)")
+    s.add_argument("--export-dir", default=None, help="also write DIR/flight.mp4, flight.tlog and flight.SRT as a drone would have recorded them")
 
     i = sub.add_parser("info", help="topics, counts, video, camera and altitude of a log, and whether it is complete",
                        description="Show what a log holds: topics with schemas, counts and rates, duration, frame size "
@@ -106,11 +106,9 @@ def _parser() -> argparse.ArgumentParser:
 def _simulate(a) -> int:
     from harpy.sim.simulate import SimConfig, simulate
 
-    if a.export_dir:
-        raise HarpyError("harpy simulate: --export-dir (flight.mp4/.tlog/.SRT) is not built yet (issue #4)")
     w, h = a.resolution
     res = simulate(a.out, SimConfig(scenario=a.scenario, duration_s=a.duration, seed=a.seed, fps=a.fps, width=w,
-                                    height=h, altitude_m=a.altitude, crf=a.crf))
+                                    height=h, altitude_m=a.altitude, crf=a.crf), export_dir=a.export_dir)
     print(f"{a.out}: {res['frames']} frames, {res['vehicles_seen']} vehicles seen, rendered and encoded in "
           f"{res['render_s']:.1f} s ({res['frames'] / max(res['render_s'], 1e-9):.1f} fps)")
     return 0

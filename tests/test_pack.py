@@ -146,3 +146,33 @@ def test_bad_inputs_are_clear_errors_with_no_output(tmp_path):
             pack(PackArgs(video=str(mp4), out=str(tmp_path / "o.mcap"), tlog=str(TLOG), start="2030-01-01T00:00:00Z",
                           camera="dji-mavic-3e", altitude_m=100.0))
     assert not (tmp_path / "o.mcap").exists()
+
+
+def test_round_trip_simulate_export_pack_run_gives_the_same_figures(tmp_path):
+    """simulate --export-dir, pack the mp4 with its tlog (and with its SRT), run: the original's figures."""
+    from harpy.evaluate import evaluate
+    from harpy.pipeline import RunConfig, run
+    from harpy.sim.simulate import SimConfig, simulate
+
+    log = tmp_path / "sim.mcap"
+    exp = tmp_path / "export"
+    simulate(log, SimConfig(scenario="highway", duration_s=12.0, seed=8, fps=10.0, width=480, height=270), progress=False,
+             export_dir=exp)
+    assert {p.name for p in exp.iterdir()} == {"flight.mp4", "flight.tlog", "flight.SRT"}
+    packed = tmp_path / "packed.mcap"
+    pack(PackArgs(video=str(exp / "flight.mp4"), out=str(packed), tlog=str(exp / "flight.tlog")))  # clock: creation_time
+    a, b = log_frames(packed), log_frames(log)
+    assert len(a) == len(b) and all(x[0] == y[0] and np.array_equal(x[1], y[1]) for x, y in zip(a, b))
+    res = []
+    for src in (log, packed):
+        out = tmp_path / f"run-{src.stem}"
+        run(src, out, RunConfig(fd=False))
+        res.append(evaluate(out, log))
+    for group in ("detection", "tracking", "speed", "counts", "windows"):
+        for k, v in res[0][group].items():
+            if isinstance(v, (int, float)) and v is not None:
+                assert res[1][group][k] == pytest.approx(v, rel=1e-3, abs=1e-3), f"{group}.{k}"
+    srt_packed = tmp_path / "srt.mcap"
+    pack(PackArgs(video=str(exp / "flight.mp4"), out=str(srt_packed), srt=str(exp / "flight.SRT"), camera="dji-mavic-3e"))
+    alt = summarize(str(srt_packed))["altitude_m"]
+    assert 140 < alt["min"] < alt["max"] < 160

@@ -86,8 +86,11 @@ class _Interp:
         return cur
 
 
-def simulate(out: str | Path, cfg: SimConfig, progress: bool | None = None) -> dict:
-    """Write the simulated log to ``out``; returns a summary (frames, vehicles, seconds)."""
+def simulate(out: str | Path, cfg: SimConfig, progress: bool | None = None, export_dir: str | Path | None = None) -> dict:
+    """Write the simulated log to ``out``; returns a summary (frames, vehicles, seconds).
+
+    ``export_dir``: also write flight.mp4, flight.tlog and flight.SRT (:mod:`harpy.sim.export`).
+    """
     cfg.check()
     sc = get(cfg.scenario)
     W, H = cfg.width, cfg.height
@@ -118,6 +121,11 @@ def simulate(out: str | Path, cfg: SimConfig, progress: bool | None = None) -> d
     events.sort()
 
     w = LogWriter(out)
+    exporter = None
+    if export_dir is not None:
+        from .export import Exporter
+
+        exporter = Exporter(export_dir, cfg.fps, W, H, t0)
     try:
         w.add_protobuf_channel(topics.VIDEO, topics.SCHEMA_VIDEO)
         w.add_protobuf_channel(topics.CALIBRATION, topics.SCHEMA_CALIBRATION)
@@ -150,6 +158,8 @@ def simulate(out: str | Path, cfg: SimConfig, progress: bool | None = None) -> d
                 tn = frame_ns[k]
                 queue(tn, topics.VIDEO, foxglove.VideoPacket(t_ns=t0 + tn, data=data).encode())
                 drain(t0 + tn)
+                if exporter is not None:
+                    exporter.frame(k, tn, data)
 
         calib = foxglove.Calibration(t_ns=0, width=W, height=H, fx=flight.fx, fy=flight.fy, cx=flight.cx, cy=flight.cy)
         vehicles_seen: set[int] = set()
@@ -161,16 +171,22 @@ def simulate(out: str | Path, cfg: SimConfig, progress: bool | None = None) -> d
             if kind == 0:
                 for msg in tele.slow(t):
                     p = camera_packer if msg.get_type() == "CAMERA_INFORMATION" else packer
-                    name, rec = p.record(p.pack(msg))
+                    wire = p.pack(msg)
+                    name, rec = p.record(wire)
                     queue(t_ns, topics.mavlink_topic(name), mavlink.encode(rec))
+                    if exporter is not None:
+                        exporter.mavlink(t0 + t_ns, wire, name, rec)
                 c = foxglove.Calibration(**{**calib.__dict__, "t_ns": t0 + t_ns})
                 queue(t_ns, topics.CALIBRATION, c.encode())
             elif kind == 1:
                 baro = flight.baro_altitude(pose.z)
                 for msg in tele.fast(t, pose, baro):
                     p = gimbal_packer if msg.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS" else packer
-                    name, rec = p.record(p.pack(msg))
+                    wire = p.pack(msg)
+                    name, rec = p.record(wire)
                     queue(t_ns, topics.mavlink_topic(name), mavlink.encode(rec))
+                    if exporter is not None:
+                        exporter.mavlink(t0 + t_ns, wire, name, rec)
             else:
                 veh = interp.at(t)
                 x = traffic.x_of(veh.s, veh.dirn)
@@ -195,8 +211,12 @@ def simulate(out: str | Path, cfg: SimConfig, progress: bool | None = None) -> d
         if show:
             print(file=sys.stderr)
         w.finish()
+        if exporter is not None:
+            exporter.finish()
     except BaseException:
         w.abort()
+        if exporter is not None:
+            exporter.abort()
         raise
     return {"frames": n_frames, "vehicles_seen": len(vehicles_seen),
             "render_s": round(_time.monotonic() - clock, 3), "path": str(out)}
