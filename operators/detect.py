@@ -9,7 +9,8 @@ and reference pixels.
 modelling on the frame warped into the reference frame.
 
 * The background starts as the per-pixel median of ``init_frames`` frames spread over the
-  first ``init_s`` seconds (those frames are held back, then processed: the only delay).
+  first ``init_s`` seconds (those frames are held back at the detector's scale, then processed:
+  the only delay; the held frames themselves are not passed on).
 * A pixel is foreground when it differs from the background by more than ``threshold`` grey
   levels in any channel; cast shadows (darker by a near-uniform factor, same chromaticity)
   are removed.
@@ -68,7 +69,7 @@ class MotionConfig:
 class MotionState:
     bg: np.ndarray | None = None          # float32 (h, w, 3), reference frame at proc scale
     scale: float | None = None
-    held: list = field(default_factory=list)  # GeoFrames held back during initialisation
+    held: list = field(default_factory=list)  # (context, warped image) held back during initialisation
     init_start_ns: int | None = None
     last_t_ns: int | None = None
     bg8: np.ndarray | None = None         # the background rounded to uint8 (derived, kept for speed)
@@ -90,12 +91,14 @@ class MotionLogic:
         return cv2.warpAffine(gf.frame.image, A[:2], (int(round(W * s)), int(round(H * s))), flags=cv2.INTER_AREA,
                               borderMode=cv2.BORDER_REPLICATE)
 
-    def _valid(self, gf: GeoFrame, shape) -> np.ndarray:
+    def _valid(self, gf: GeoFrame, shape=None) -> np.ndarray:
         """Pixels of the reference frame that this frame actually sees (the drone drifted), less 3 px."""
         s = self.st.scale
         A = np.diag([s, s, 1.0]) @ np.vstack([gf.ctx.A_ref, [0, 0, 1]])
-        ones = np.full((gf.frame.height, gf.frame.width), 255, np.uint8)
-        v = cv2.warpAffine(ones, A[:2], (shape[1], shape[0]), flags=cv2.INTER_NEAREST, borderValue=0)
+        W, H = gf.frame.width, gf.frame.height
+        size = (int(round(W * s)), int(round(H * s)))
+        ones = np.full((H, W), 255, np.uint8)
+        v = cv2.warpAffine(ones, A[:2], size, flags=cv2.INTER_NEAREST, borderValue=0)
         return cv2.erode(v, np.ones((7, 7), np.uint8)) > 0
 
     def on_item(self, gf: GeoFrame) -> list:
@@ -105,11 +108,12 @@ class MotionLogic:
         if st.bg is None:
             if st.init_start_ns is None:
                 st.init_start_ns = gf.frame.t_ns
-            st.held.append(gf)
+            # keep only what detection needs (the warped image at proc scale), not the full frame
+            st.held.append((gf.ctx, self._warp(gf), self._valid(gf, None)))
             if gf.frame.t_ns - st.init_start_ns < cfg.init_s * 1e9:
                 return []
             return self._initialise()
-        return self._detect(gf)
+        return [gf] + self._detect(gf.ctx, self._warp(gf), self._valid(gf, None))
 
     def on_eof(self) -> list:
         return self._initialise() if self.st.bg is None and self.st.held else []
@@ -118,11 +122,11 @@ class MotionLogic:
         st, cfg = self.st, self.cfg
         held, st.held = st.held, []
         pick = np.unique(np.linspace(0, len(held) - 1, min(cfg.init_frames, len(held))).round().astype(int))
-        stack = np.stack([self._warp(held[i]) for i in pick])
+        stack = np.stack([held[i][1] for i in pick])
         st.bg = np.median(stack, axis=0).astype(np.float32)
         out = []
-        for gf in held:
-            out += self._detect(gf, learn=False)
+        for ctx, img, valid in held:
+            out += self._detect(ctx, img, valid, learn=False)
         return out
 
     def foreground(self, img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -185,12 +189,11 @@ class MotionLogic:
                 return out
         return [(x, y, w, h)]
 
-    def _detect(self, gf: GeoFrame, learn: bool = True) -> list:
+    def _detect(self, ctx, img: np.ndarray, valid: np.ndarray, learn: bool = True) -> list:
         st, cfg = self.st, self.cfg
-        img = self._warp(gf)
         m, changed = self.foreground(img)
-        m[~self._valid(gf, m.shape)] = 0  # replicated borders are not the road
-        px_m = gf.ctx.gsd_ref_m / st.scale
+        m[~valid] = 0  # replicated borders are not the road
+        px_m = ctx.gsd_ref_m / st.scale
         n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
         boxes, scores = [], []
         for k in range(1, n):
@@ -208,19 +211,19 @@ class MotionLogic:
         # boxes in frame pixels: the reference box's corners mapped back, then their bounds
         if len(ref):
             corners = np.stack([ref[:, [0, 1]], ref[:, [2, 1]], ref[:, [2, 3]], ref[:, [0, 3]]], 1).reshape(-1, 2)
-            fr = gf.ctx.ref_to_frame(corners).reshape(-1, 4, 2)
+            fr = ctx.ref_to_frame(corners).reshape(-1, 4, 2)
             xyxy = np.concatenate([fr.min(1), fr.max(1)], 1)
-            xyxy = np.clip(xyxy, 0, [gf.frame.width, gf.frame.height, gf.frame.width, gf.frame.height])
+            xyxy = np.clip(xyxy, 0, [ctx.width, ctx.height, ctx.width, ctx.height])
         else:
             xyxy = np.zeros((0, 4))
         if learn:
-            dt = 0.0 if st.last_t_ns is None else (gf.frame.t_ns - st.last_t_ns) / 1e9
+            dt = 0.0 if st.last_t_ns is None else (ctx.t_ns - st.last_t_ns) / 1e9
             alpha = float(min(1.0, max(0.0, dt / cfg.tau_s)))
             if alpha > 0:
                 keep = cv2.dilate(changed, np.ones((7, 7), np.uint8)) == 0
                 upd = st.bg + alpha * (img.astype(np.float32) - st.bg)
                 np.copyto(st.bg, upd, where=keep[..., None])
                 st.bg8 = None
-        st.last_t_ns = gf.frame.t_ns
-        det = Detections(ctx=gf.ctx, xyxy=xyxy, xyxy_ref=ref, score=np.array(scores), cls=np.zeros(len(ref), np.int8))
-        return [gf, det]
+        st.last_t_ns = ctx.t_ns
+        det = Detections(ctx=ctx, xyxy=xyxy, xyxy_ref=ref, score=np.array(scores), cls=np.zeros(len(ref), np.int8))
+        return [det]
