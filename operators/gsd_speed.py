@@ -24,6 +24,8 @@ track unseen for ``evict_s`` is evicted.
 
 from __future__ import annotations
 
+import bisect
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -165,9 +167,10 @@ class Logic:
         best = None
         for _ in range(4):
             lo, hi = tc - int(half * 1e9), tc + int(half * 1e9)
-            inside = [p for p in h if lo <= p[0] <= hi]
-            if len(inside) >= 2:
-                (t0, x0, y0), (t1, x1, y1) = inside[0], inside[-1]
+            i0 = bisect.bisect_left(h, (lo,))
+            i1 = bisect.bisect_right(h, (hi, math.inf, math.inf)) - 1
+            if i1 > i0:
+                (t0, x0, y0), (t1, x1, y1) = h[i0], h[i1]
                 span = (t1 - t0) / 1e9
                 dist = float(np.hypot(x1 - x0, y1 - y0))
                 if span >= cfg.min_span_s:
@@ -183,17 +186,16 @@ class Logic:
         cfg, st = self.cfg, self.st
         t = tr.ctx.t_ns
         n = len(tr)
-        speed = np.zeros(n)
-        direction = np.zeros(n, np.int8)
-        for i, (vid, x, y) in enumerate(zip(tr.id.tolist(), tr.x_m.tolist(), tr.y_m.tolist())):
-            speed[i] = self._speed(st.hist.get(vid, []), t, float(tr.vx_mps[i]), float(tr.vy_mps[i]))
-            fx, fy = st.first.get(vid, (x, y))
-            net, _ = along_across(np.array([x - fx]), np.array([y - fy]), cfg.road_angle_deg)
-            if abs(net[0]) >= cfg.direction_min_m:
-                direction[i] = 1 if net[0] > 0 else -1
-            else:
-                va, _ = along_across(tr.vx_mps[i:i + 1], tr.vy_mps[i:i + 1], cfg.road_angle_deg)
-                direction[i] = 1 if va[0] >= 0 else -1
+        ids = tr.id.tolist()
+        vx, vy = tr.vx_mps.tolist(), tr.vy_mps.tolist()
+        speed = np.array([self._speed(st.hist.get(vid, []), t, vx[i], vy[i]) for i, vid in enumerate(ids)], float)
+        first = np.array([st.first.get(vid, (x, y)) for vid, x, y in zip(ids, tr.x_m.tolist(), tr.y_m.tolist())],
+                         float).reshape(-1, 2)
+        net, _ = along_across(tr.x_m - first[:, 0], tr.y_m - first[:, 1], cfg.road_angle_deg)
+        va, _ = along_across(tr.vx_mps, tr.vy_mps, cfg.road_angle_deg)
+        # the net displacement once it is clear (stable through stop-and-go), else the velocity
+        direction = np.where(np.abs(net) >= cfg.direction_min_m, np.where(net > 0, 1, -1),
+                             np.where(va >= 0, 1, -1)).astype(np.int8)
         heading = np.degrees(np.arctan2(tr.vy_mps, tr.vx_mps)) % 360.0
         along, across = along_across(tr.x_m, tr.y_m, cfg.road_angle_deg)
         lanes = self._lanes(across, direction, speed) if n else np.zeros(0, np.int8)

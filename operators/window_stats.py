@@ -28,6 +28,7 @@ outflow events) and :class:`DensityConfig` (vehicles in view and density per fra
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -90,8 +91,12 @@ class EdieLogic:
         self._edges = np.linspace(x0, x1, cfg.n_cells + 1) if cfg.cell_m is None else \
             np.minimum(x0 + cfg.cell_m * np.arange(cfg.n_cells + 1), x1)
         self._win_ns = int(round(cfg.window_s * _NS))
+        self._edge_list = [float(e) for e in self._edges]
 
-    def snapshot(self) -> State:
+    def _cell(self, x: float) -> int:
+        return min(bisect.bisect_right(self._edge_list, x) - 1, len(self._edge_list) - 2)
+
+    def snapshot(self) -> EdieState:
         import copy
 
         return copy.deepcopy(self.st)
@@ -112,6 +117,12 @@ class EdieLogic:
         """Split one straight segment at cell and window borders and add each piece."""
         o, wn, edges = self.st.origin_ns, self._win_ns, self._edges
         lo, hi = edges[0], edges[-1]
+        wa, wb = (ta - o) // wn, (tb - o) // wn
+        if wa == wb and lo <= xa < hi and lo <= xb < hi:
+            ca = self._cell(xa)
+            if ca == self._cell(xb):  # the usual case: one cell, one window
+                self._add(int(wa), d, lane, ca, abs(xb - xa), (tb - ta) / _NS, vid)
+                return
         # break points as fractions of the segment
         us = [0.0, 1.0]
         if xb != xa:
@@ -119,7 +130,6 @@ class EdieLogic:
                 u = (e - xa) / (xb - xa)
                 if 0 < u < 1:
                     us.append(u)
-        wa, wb = (ta - o) // wn, (tb - o) // wn
         for w in range(wa + 1, wb + 1):
             u = (o + w * wn - ta) / (tb - ta)
             if 0 < u < 1:
@@ -133,7 +143,7 @@ class EdieLogic:
             if not lo <= xm < hi:
                 continue
             tm = ta + um * (tb - ta)
-            cell = min(int(np.searchsorted(edges, xm, "right")) - 1, len(edges) - 2)
+            cell = self._cell(xm)
             win = int((tm - o) // wn)
             self._add(win, d, lane, cell, abs(xb - xa) * (u1 - u0), (tb - ta) * (u1 - u0) / _NS, vid)
 
