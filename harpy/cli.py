@@ -122,6 +122,8 @@ def _pack(a) -> int:
                         offset_s=a.offset, reencode=a.reencode))
     print(f"{a.out}: {res['frames']} {res['codec']} frames{' with B-frames' if res['b_frames'] else ''}, "
           f"{res['messages']} {res['telemetry']} messages, video starts {res['start']}, camera from {res['camera']}")
+    for w in res["warnings"]:
+        print(f"harpy pack: warning: {a.tlog or a.srt}: {w}", file=sys.stderr)
     return 0
 
 

@@ -176,3 +176,20 @@ def test_round_trip_simulate_export_pack_run_gives_the_same_figures(tmp_path):
     pack(PackArgs(video=str(exp / "flight.mp4"), out=str(srt_packed), srt=str(exp / "flight.SRT"), camera="dji-mavic-3e"))
     alt = summarize(str(srt_packed))["altitude_m"]
     assert 140 < alt["min"] < alt["max"] < 160
+
+
+def test_truncated_video_and_telemetry_gaps(tmp_path):
+    from harpy.pack.pack import telemetry_warnings
+
+    mp4 = tmp_path / "v.mp4"
+    make_video(mp4, 3.0, fps=10)
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(mp4.read_bytes()[: mp4.stat().st_size // 2])
+    with pytest.raises(BadInput, match="cut.mp4: "):
+        pack(PackArgs(video=str(cut), out=str(tmp_path / "o.mcap"), start=START, altitude_m=100.0, camera="dji-mavic-3e"))
+    assert not (tmp_path / "o.mcap").exists()
+    S = 1_000_000_000
+    tele = [(k * S // 10, "GLOBAL_POSITION_INT", {"relative_alt": 100_000}) for k in range(20)]
+    tele += [(5 * S, "GLOBAL_POSITION_INT", {"relative_alt": 140_000})]
+    w = telemetry_warnings(tele, 0, 6 * S)
+    assert any("gap of 3.1 s" in x for x in w) and any("100.0 -> 140.0 m" in x for x in w)

@@ -235,6 +235,19 @@ def srt_messages(samples: list[srt_mod.SrtSample], t0_ns: int) -> list[tuple[int
     return out
 
 
+def telemetry_warnings(tele: list, v0: int, v1: int, max_gap_s: float = 2.0, max_jump_m: float = 15.0) -> list[str]:
+    """Gaps and jumps of the altitude over the video, said plainly (what was kept: everything)."""
+    pts = [(t, r["relative_alt"] / 1000) for t, n, r in tele
+           if n == "GLOBAL_POSITION_INT" and r.get("relative_alt") is not None and v0 <= t <= v1]
+    out = []
+    for (ta, a), (tb, b) in zip(pts, pts[1:]):
+        if (tb - ta) / 1e9 > max_gap_s:
+            out.append(f"telemetry gap of {(tb - ta) / 1e9:.1f} s at {_iso(ta)} (kept; the pipeline holds the last altitude)")
+        if abs(b - a) > max_jump_m:
+            out.append(f"altitude jumps {a:.1f} -> {b:.1f} m at {_iso(tb)} (kept)")
+    return out[:10]
+
+
 # -- camera ------------------------------------------------------------------------------------
 def camera_intrinsics(a: PackArgs, info: VideoInfo, tele: list) -> tuple[foxglove.Calibration, str]:
     W, H = info.width, info.height
@@ -341,6 +354,7 @@ def pack(a: PackArgs) -> dict:
         if not lo > 1.0:
             raise BadInput(f"{a.tlog or a.srt}: the relative altitude falls to {lo:.1f} m during the video: not a hovering flight? "
                            "give --altitude")
+    warnings = telemetry_warnings(tele, v0, v1)
     calib, cam_src = camera_intrinsics(a, info, tele)
     if a.altitude_m is not None:
         # the user's altitude becomes the relative altitude the pipeline reads (positions are kept)
@@ -398,4 +412,5 @@ def pack(a: PackArgs) -> dict:
         w.abort()
         raise
     return {"frames": info.frames, "codec": info.codec, "b_frames": info.b_frames, "telemetry": tele_kind,
+            "warnings": warnings,
             "messages": sum(counts.values()), "start": _iso(v0), "camera": cam_src, "srt": srt_summary}
