@@ -56,7 +56,7 @@ def _parser() -> argparse.ArgumentParser:
     k.add_argument("-o", dest="out", required=True, metavar="OUT.mcap")
     g = k.add_mutually_exclusive_group()
     g.add_argument("--tlog", help="MAVLink telemetry log (.tlog)")
-    g.add_argument("--dataflash", help="ArduPilot dataflash log (.bin) (not packed yet)")
+    g.add_argument("--dataflash", help="ArduPilot dataflash log (.bin)")
     g.add_argument("--srt", help="DJI subtitle telemetry (.SRT)")
     k.add_argument("--camera", help="camera model from the table (dji-mavic-3e, dji-mavic-2-pro, ...)")
     k.add_argument("--focal-mm", type=float, help="true focal length, mm")
@@ -123,7 +123,7 @@ def _pack(a) -> int:
     print(f"{a.out}: {res['frames']} {res['codec']} frames{' with B-frames' if res['b_frames'] else ''}, "
           f"{res['messages']} {res['telemetry']} messages, video starts {res['start']}, camera from {res['camera']}")
     for w in res["warnings"]:
-        print(f"harpy pack: warning: {a.tlog or a.srt}: {w}", file=sys.stderr)
+        print(f"harpy pack: warning: {a.tlog or a.dataflash or a.srt}: {w}", file=sys.stderr)
     return 0
 
 

@@ -28,13 +28,6 @@ def test_every_command_has_help_with_units(cmd):
     assert r.returncode == 0 and "usage: harpy " + cmd in r.stdout
 
 
-def test_dataflash_is_refused_plainly(tmp_path):
-    (tmp_path / "v.mp4").write_bytes(b"x")
-    r = harpy("pack", tmp_path / "v.mp4", "-o", tmp_path / "o.mcap", "--dataflash", tmp_path / "f.bin")
-    assert r.returncode == 1 and "dataflash" in r.stderr and r.stderr.count("\n") == 1
-    assert not (tmp_path / "o.mcap").exists()
-
-
 def test_simulate_twice_same_sha256_and_info(tmp_path):
     a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
     for p in (a, b):

@@ -193,3 +193,30 @@ def test_truncated_video_and_telemetry_gaps(tmp_path):
     tele += [(5 * S, "GLOBAL_POSITION_INT", {"relative_alt": 140_000})]
     w = telemetry_warnings(tele, 0, 6 * S)
     assert any("gap of 3.1 s" in x for x in w) and any("100.0 -> 140.0 m" in x for x in w)
+
+
+def test_dataflash_log_packs_into_mavlink_channels(tmp_path):
+    from .dataflash import write_bin
+
+    bin_ = tmp_path / "flight.bin"
+    write_bin(bin_, seconds=60.0, hz=10.0)
+    from harpy.pack.dataflash import read_dataflash
+
+    t0 = read_dataflash(str(bin_))[0][0]
+    mp4 = tmp_path / "v.mp4"
+    make_video(mp4, 20.0, fps=5)
+    out = tmp_path / "df.mcap"
+    res = pack(PackArgs(video=str(mp4), out=str(out), dataflash=str(bin_), offset_s=10.0, camera="dji-mavic-3e"))
+    assert res["telemetry"] == "ArduPilot dataflash"
+    info = summarize(str(out))
+    counts = {t["topic"]: t["messages"] for t in info["topics"]}
+    # 10 Hz over the 20 s video plus 5 s either side
+    assert counts[topics.mavlink_topic("GLOBAL_POSITION_INT")] == pytest.approx(300, abs=2)
+    assert counts[topics.mavlink_topic("ATTITUDE")] == counts[topics.mavlink_topic("GLOBAL_POSITION_INT")]
+    assert 118 < info["altitude_m"]["min"] <= info["altitude_m"]["max"] < 122
+    assert info["start_ns"] >= t0
+    junk = tmp_path / "junk.bin"
+    junk.write_bytes(b"\x00" * 100)
+    with pytest.raises(BadInput, match="junk.bin"):
+        pack(PackArgs(video=str(mp4), out=str(tmp_path / "j.mcap"), dataflash=str(junk), offset_s=1.0, camera="dji-mavic-3e"))
+    assert not (tmp_path / "j.mcap").exists()

@@ -7,7 +7,7 @@ rate included). Video with B-frames is kept as it is (``harpy info`` says so: Fo
 play it) unless ``--reencode`` asks for libx264 without B-frames.
 
 Telemetry, one source: a MAVLink ``--tlog`` (every message into ``/mavlink/<NAME>`` with its own
-timestamp), or a DJI ``--srt`` (every variant, turned into the GLOBAL_POSITION_INT, ATTITUDE and
+timestamp), an ArduPilot ``--dataflash`` log (:mod:`harpy.pack.dataflash`), or a DJI ``--srt`` (every variant, turned into the GLOBAL_POSITION_INT, ATTITUDE and
 GIMBAL_DEVICE_ATTITUDE_STATUS a MAVLink autopilot would send, so the pipeline reads one kind of
 telemetry whatever the drone).
 
@@ -282,8 +282,6 @@ def pack(a: PackArgs) -> dict:
     sources = [s for s in (a.tlog, a.dataflash, a.srt) if s]
     if len(sources) > 1:
         raise BadInput("give one telemetry source: --tlog, --dataflash or --srt")
-    if a.dataflash:
-        raise BadInput(f"{a.dataflash}: ArduPilot dataflash (.bin) logs are not packed yet; convert to a tlog or use --tlog")
     if a.start is not None and a.offset_s is not None:
         raise BadInput("--start and --offset exclude each other")
     info, packets = read_video(a.video)
@@ -296,6 +294,10 @@ def pack(a: PackArgs) -> dict:
     srt_summary = None
     if a.tlog:
         tele, tele_kind = read_tlog(a.tlog), "MAVLink tlog"
+    elif a.dataflash:
+        from .dataflash import read_dataflash
+
+        tele, tele_kind = read_dataflash(a.dataflash), "ArduPilot dataflash"
     # the flight clock of the first frame
     if a.start is not None:
         t0 = _parse_start(a.start)
@@ -352,7 +354,7 @@ def pack(a: PackArgs) -> dict:
             raise BadInput(f"no altitude in the telemetry over the video ({_iso(v0)} .. {_iso(v1)}): give --altitude")
         lo = min(alts)
         if not lo > 1.0:
-            raise BadInput(f"{a.tlog or a.srt}: the relative altitude falls to {lo:.1f} m during the video: not a hovering flight? "
+            raise BadInput(f"{a.tlog or a.dataflash or a.srt}: the relative altitude falls to {lo:.1f} m during the video: not a hovering flight? "
                            "give --altitude")
     warnings = telemetry_warnings(tele, v0, v1)
     calib, cam_src = camera_intrinsics(a, info, tele)
@@ -383,7 +385,7 @@ def pack(a: PackArgs) -> dict:
         w.add_protobuf_channel(topics.CALIBRATION, topics.SCHEMA_CALIBRATION)
         for n in names:
             w.add_json_channel(topics.mavlink_topic(n), topics.mavlink_schema(n), mavlink.schema_bytes(n))
-        files = {"video": a.video, "telemetry": a.tlog or a.srt}
+        files = {"video": a.video, "telemetry": a.tlog or a.dataflash or a.srt}
         meta = {"kind": "pack", "harpy_version": __version__, "codec": info.codec, "b_frames": str(info.b_frames).lower(),
                 "reencoded": str(bool(a.reencode)).lower(), "frames": str(info.frames),
                 "fps": f"{(info.frames - 1) / max(1e-9, info.last_pts_s - info.first_pts_s):.3f}",
