@@ -117,6 +117,15 @@ def to_record(msg) -> dict:
     return rec
 
 
+def quaternion(roll: float, pitch: float, yaw: float) -> list[float]:
+    """Quaternion (w, x, y, z) of ZYX Euler angles in radians, as GIMBAL_DEVICE_ATTITUDE_STATUS.q wants."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
+
+
 def encode(record: dict) -> bytes:
     """Bytes of one record on its channel (compact JSON, the record's own key order)."""
     return json.dumps(record, separators=(",", ":"), allow_nan=False).encode()

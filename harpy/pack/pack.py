@@ -21,7 +21,6 @@ CAMERA_INFORMATION. The output is written atomically: an error leaves no OUT.mca
 from __future__ import annotations
 
 import datetime as _dt
-import hashlib
 import math
 import os
 from dataclasses import dataclass
@@ -37,6 +36,7 @@ from streams.writer import LogWriter
 
 from .. import __version__
 from ..cameras import CAMERAS
+from ..pipeline import sha256_file
 from . import srt as srt_mod
 
 _PAD_S = 5.0  # telemetry kept beyond the video's ends
@@ -56,14 +56,6 @@ class PackArgs:
     start: str | None = None
     offset_s: float | None = None
     reencode: bool = False
-
-
-def _sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for b in iter(lambda: f.read(1 << 20), b""):
-            h.update(b)
-    return h.hexdigest()
 
 
 def _iso(t_ns: int) -> str:
@@ -193,13 +185,6 @@ def read_tlog(path: str) -> list[tuple[int, str, dict]]:
     return out
 
 
-def _quat(roll, pitch, yaw):
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
-
-
 def srt_messages(samples: list[srt_mod.SrtSample], t0_ns: int) -> list[tuple[int, str, dict]]:
     """DJI samples as the MAVLink messages an autopilot would send; t0_ns is the video's first frame."""
     d = mavlink.dialect()
@@ -229,7 +214,7 @@ def srt_messages(samples: list[srt_mod.SrtSample], t0_ns: int) -> list[tuple[int
             p, r, y = (math.radians(v) for v in s.gimbal_pry_deg)
             msg = d.MAVLink_gimbal_device_attitude_status_message(
                 target_system=0, target_component=0, time_boot_ms=boot, flags=d.GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME,
-                q=_quat(r, p, y), angular_velocity_x=0.0, angular_velocity_y=0.0, angular_velocity_z=0.0, failure_flags=0,
+                q=mavlink.quaternion(r, p, y), angular_velocity_x=0.0, angular_velocity_y=0.0, angular_velocity_z=0.0, failure_flags=0,
                 delta_yaw=float("nan"), delta_yaw_velocity=float("nan"), gimbal_device_id=0)
             out.append((t, *gimbal.record(gimbal.pack(msg))))
     return out
@@ -396,7 +381,7 @@ def pack(a: PackArgs) -> dict:
             meta["altitude"] = f"--altitude {a.altitude_m} m"
         for role, f in files.items():
             if f:
-                meta[f"{role}_file"] = f"{Path(f).name} ({os.path.getsize(f)} bytes, sha256 {_sha256(f)})"
+                meta[f"{role}_file"] = f"{Path(f).name} ({os.path.getsize(f)} bytes, sha256 {sha256_file(f)})"
         w.metadata(topics.META_SOURCE, meta)
         w.metadata(topics.META_LOG, {"format_version": topics.LOG_FORMAT_VERSION, "flight_start_ns": str(v0),
                                      "clock": clock})

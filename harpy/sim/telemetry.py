@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from schemas.mavlink import dialect
+from schemas.mavlink import dialect, quaternion
 
 from ..cameras import Camera
 from .camera import Pose
@@ -21,15 +21,6 @@ FAST_HZ = 10.0
 SLOW_HZ = 1.0
 BOOT_BEFORE_S = 300.0  # the autopilot booted five minutes before the recording
 _EARTH_R = 6_378_137.0
-
-
-def _quat(roll: float, pitch: float, yaw: float) -> list[float]:
-    """Quaternion (w, x, y, z) of ZYX Euler angles (rad)."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
 
 
 def _wrap(a: float) -> float:
@@ -81,7 +72,7 @@ class TelemetryModel:
             d.MAVLink_gimbal_device_attitude_status_message(
                 target_system=0, target_component=0, time_boot_ms=boot,
                 flags=d.GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME,
-                q=_quat(pose.tilt_x, math.radians(-90.0) + pose.tilt_y, hdg),
+                q=quaternion(pose.tilt_x, math.radians(-90.0) + pose.tilt_y, hdg),
                 angular_velocity_x=0.0, angular_velocity_y=0.0, angular_velocity_z=0.0, failure_flags=0,
                 delta_yaw=float("nan"), delta_yaw_velocity=float("nan"), gimbal_device_id=0),
         ]
