@@ -6,7 +6,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench golden lint clean
+.PHONY: demo test bench scenarios golden lint clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -22,6 +22,9 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python -m bench.run
+
+scenarios: $(STAMP)
+	$(BIN)/python -m bench.scenarios
 
 golden: $(STAMP)
 	$(BIN)/python -m harpy.sim.recordings
