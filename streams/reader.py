@@ -29,7 +29,7 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema, Statistics
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from .errors import LogDamaged, fmt_time  # noqa: F401  (fmt_time re-exported for callers)
+from .errors import LogDamaged
 
 _READ_ERRORS = (McapError, EOFError, struct.error, ValueError, MemoryError, KeyError, OSError)
 _MAGIC = b"\x89MCAP0\r\n"
@@ -254,28 +254,6 @@ class LogReader:
             problem = (offset, "summary section unreadable" if data_end else "file ends inside the data section")
         if problem is not None:
             raise LogDamaged(self.path, problem[0], self.size, problem[1], count, last_time)
-
-    def scan(self) -> "Scan":
-        """Read every message once (no decoding) and count them; never raises on damage."""
-        counts: dict[str, int] = {}
-        first = last = None
-        damage = None
-        try:
-            for m in self.messages():
-                counts[m.topic] = counts.get(m.topic, 0) + 1
-                first = m.log_time if first is None else first
-                last = m.log_time
-        except LogDamaged as e:
-            damage = e
-        return Scan(counts, first, last, damage)
-
-
-@dataclass
-class Scan:
-    counts: dict[str, int]
-    first_time: int | None
-    last_time: int | None
-    damage: LogDamaged | None
 
 
 def read_all(path: str | os.PathLike, topics: Iterable[str] | None = None) -> list[LogMessage]:
