@@ -74,7 +74,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("log", metavar="LOG.mcap")
     r.add_argument("-o", dest="out", required=True, metavar="DIR")
     r.add_argument("--config", help="TOML file; sections named after the steps ([detect], [kalman], [run]...)")
-    r.add_argument("--detector", help="motion (default; the ONNX detector is issue #5)")
+    r.add_argument("--detector", help="motion (default: background modelling) or MODEL.onnx (a YOLO-family export)")
     r.add_argument("--altitude", type=float, help="height above ground, m, when the telemetry lacks it or is wrong")
     r.add_argument("--start", type=float, help="start, s from the log's first message")
     r.add_argument("--end", type=float, help="end, s from the log's first message")

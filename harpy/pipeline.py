@@ -40,7 +40,7 @@ SECTIONS = ("telemetry", "stabilise", "detect", "kalman", "gsd_speed", "window_s
 class RunConfig:
     telemetry: telemetry.Config = telemetry.Config()
     stabilise: stabilise.Config = stabilise.Config()
-    detect: detect.MotionConfig = detect.MotionConfig()
+    detect: object = detect.MotionConfig()  # MotionConfig, or operators.onnx_detect.OnnxConfig
     kalman: kalman.Config = kalman.Config()
     gsd_speed: gsd_speed.Config = gsd_speed.Config()
     window_s: float = 30.0
@@ -82,7 +82,13 @@ def load_config(path: str | None, altitude_m: float | None = None, detector: str
             raise BadInput(f"--altitude must be a positive number of metres, got {altitude_m}")
         cfg = dataclasses.replace(cfg, telemetry=dataclasses.replace(cfg.telemetry, altitude_m=altitude_m))
     if detector not in (None, "motion"):
-        raise BadInput(f"--detector {detector!r}: only 'motion' is built so far (the ONNX detector is issue #5)")
+        if not str(detector).endswith(".onnx"):
+            raise BadInput(f"--detector {detector!r}: 'motion' or a model file MODEL.onnx")
+        from operators.onnx_detect import OnnxConfig
+
+        onnx_cfg = OnnxConfig(model=str(detector))
+        onnx_cfg.build()  # a wrong model file is an error now, not after the first frames
+        cfg = dataclasses.replace(cfg, detect=onnx_cfg)
     return cfg
 
 

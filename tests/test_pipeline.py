@@ -155,3 +155,26 @@ def test_truncated_log_keeps_everything_processed(occlusion_short, tmp_path):
     tracks = pl.read_parquet(out / "tracks.parquet")
     assert len(tracks) > 0 and tracks["t_ns"].max() < LogReader(occlusion_short).end_time
     assert len(list(LogReader(out / "harpy.mcap").messages(topics={"/harpy/annotations"}))) > 0
+
+
+def test_onnx_detector_runs_end_to_end_identically(occlusion_short, tmp_path):
+    onnx = pytest.importorskip("onnx")
+    import numpy as np
+
+    from .operators.test_onnx_detect import constant_model
+
+    out = np.zeros((1, 5, 2), np.float32)
+    out[0, :, 0] = [200, 300, 24, 10, 0.9]
+    out[0, :, 1] = [400, 280, 24, 10, 0.8]
+    model = constant_model(tmp_path / "m.onnx", out, {"names": "{0: 'vehicle'}"}, size=640)
+    outs = []
+    for k in range(2):
+        d = tmp_path / f"o{k}"
+        run(occlusion_short, d, load_config(None, detector=str(model)), end_s=4.0)
+        outs.append({n: (d / n).read_bytes() for n in ("detections.parquet", "tracks.parquet", "harpy.mcap")})
+    assert outs[0] == outs[1]
+    det = pl.read_parquet(tmp_path / "o0" / "detections.parquet")
+    assert len(det) == 2 * det["t_ns"].n_unique()
+    with pytest.raises(BadInput, match="not a loadable ONNX model"):
+        (tmp_path / "bad.onnx").write_bytes(b"x")
+        load_config(None, detector=str(tmp_path / "bad.onnx"))

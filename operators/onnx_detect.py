@@ -1,0 +1,220 @@
+"""Stateless (per frame): vehicle detection with a CNN through ONNX Runtime.
+
+The models the common YOLO families export are read as they are, told apart by their output
+shape and the model's metadata (Ultralytics exports carry ``names``, whose length tells
+(1, 4 + C, N) from (1, N, 5 + C); YOLOX exports carry none):
+
+=================  =====================  ==============================================
+layout             output shape           rows
+=================  =====================  ==============================================
+``yolov8``         (1, 4 + C, N)          cx, cy, w, h, C class scores (v8, v9, v11...)
+``yolov5``         (1, N, 5 + C)          cx, cy, w, h, objectness, C class scores
+``end2end``        (1, N, 6)              x0, y0, x1, y1, score, class (NMS-free / one-to-one)
+``yolox``          (1, N, 5 + C)          as yolov5, no ``names`` metadata; BGR 0-255 input,
+                                          top-left letterbox
+=================  =====================  ==============================================
+
+Frames are letterboxed to the model's input (padding 114), boxes are thresholded by score,
+filtered to vehicle classes (car, van, truck, bus; COCO 2, 5, 7 for 80-class models, all for
+a vehicles-only model) and merged by non-maximum suppression. Large frames with small vehicles
+can be cut into overlapping tiles (``tile_px``, ``tile_overlap``); boxes from all tiles are
+merged by one more suppression, so a vehicle on a tile border is found once.
+
+Reproducible: the session has a fixed thread count, sequential execution and a pinned graph
+optimisation level (FACTS.md: bit-identical outputs across runs and thread counts then).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from schemas.messages import Detections, GeoFrame
+from streams.errors import BadInput
+
+COCO_VEHICLES = {2: 0, 7: 2, 5: 3}  # COCO car, truck, bus -> harpy car, truck, bus (schemas.truth.CLASSES)
+
+
+def nms(boxes: np.ndarray, scores: np.ndarray, iou: float) -> np.ndarray:
+    """Indices kept by greedy non-maximum suppression, highest score first (ties by index)."""
+    order = np.lexsort((np.arange(len(scores)), -scores))
+    keep = []
+    x0, y0, x1, y1 = boxes.T
+    area = np.maximum(x1 - x0, 0) * np.maximum(y1 - y0, 0)
+    while len(order):
+        i = order[0]
+        keep.append(i)
+        rest = order[1:]
+        w = np.clip(np.minimum(x1[i], x1[rest]) - np.maximum(x0[i], x0[rest]), 0, None)
+        h = np.clip(np.minimum(y1[i], y1[rest]) - np.maximum(y0[i], y0[rest]), 0, None)
+        inter = w * h
+        ov = inter / np.maximum(area[i] + area[rest] - inter, 1e-9)
+        order = rest[ov < iou]
+    return np.array(keep, np.int64)
+
+
+@dataclass(frozen=True)
+class OnnxConfig:
+    """``model``: path of the .onnx file; ``score_threshold``: lowest score kept (raise: fewer false
+    boxes, more misses); ``nms_iou``: overlap above which the weaker box goes; ``tile_px``: tile size
+    for sliced inference (0: the whole frame at once); ``tile_overlap``: fraction shared by
+    neighbouring tiles; ``threads``: ONNX Runtime intra-op threads (fixed for reproducibility)."""
+
+    model: str
+    score_threshold: float = 0.3
+    nms_iou: float = 0.5
+    tile_px: int = 0
+    tile_overlap: float = 0.2
+    threads: int = 2
+
+    def build(self, state=None) -> "OnnxDetector":
+        return OnnxDetector(self)
+
+
+class OnnxDetector:
+    def __init__(self, cfg: OnnxConfig):
+        import onnxruntime as ort
+
+        self.cfg = cfg
+        p = Path(cfg.model)
+        if not p.exists():
+            raise BadInput(f"{p}: no such model file")
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = cfg.threads
+        so.inter_op_num_threads = 1
+        so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_BASIC
+        so.log_severity_level = 3
+        try:
+            self.sess = ort.InferenceSession(str(p), so, providers=["CPUExecutionProvider"])
+        except Exception as e:  # onnxruntime raises its own exception types for bad files
+            raise BadInput(f"{p}: not a loadable ONNX model: {str(e).splitlines()[0][:200]}") from None
+        inp = self.sess.get_inputs()[0]
+        if len(inp.shape) != 4 or not all(isinstance(d, int) for d in inp.shape[2:]):
+            raise BadInput(f"{p}: input {inp.name} has shape {inp.shape}; expected (1, 3, H, W) with a fixed H and W")
+        self.input_name = inp.name
+        self.in_h, self.in_w = int(inp.shape[2]), int(inp.shape[3])
+        meta = self.sess.get_modelmeta().custom_metadata_map
+        out = self.sess.get_outputs()[0].shape
+        self.layout, self.n_classes = self._layout(p, out, meta)
+
+    @staticmethod
+    def _layout(p: Path, shape, meta) -> tuple[str, int]:
+        """Ultralytics exports carry ``names`` (the class count tells v8 from v5); YOLOX's carry none."""
+        import ast
+
+        dims = [d if isinstance(d, int) else -1 for d in shape]
+        if len(dims) != 3:
+            raise BadInput(f"{p}: output shape {shape}: not a YOLO detection layout (expected 3 dimensions)")
+        _, a, b = dims
+        if "names" in meta:
+            try:
+                n = len(ast.literal_eval(meta["names"]))
+            except (ValueError, SyntaxError):
+                raise BadInput(f"{p}: unreadable 'names' in the model's metadata") from None
+            if a == 4 + n:
+                return "yolov8", n
+            if b == 5 + n:
+                return "yolov5", n
+            if b == 6:
+                return "end2end", n
+        else:
+            if b == 6:
+                return "end2end", 1
+            if b > 5:
+                return "yolox", b - 5
+        raise BadInput(f"{p}: output shape {shape}: unknown detection layout (yolov5, yolov8, yolox or end2end)")
+
+    def snapshot(self):
+        return None
+
+    def on_eof(self) -> list:
+        return []
+
+    # -- one image ------------------------------------------------------------------------------
+    def _letterbox(self, img: np.ndarray):
+        h, w = img.shape[:2]
+        r = min(self.in_w / w, self.in_h / h)
+        nw, nh = int(round(w * r)), int(round(h * r))
+        canvas = np.full((self.in_h, self.in_w, 3), 114, np.uint8)
+        if self.layout == "yolox":
+            dx = dy = 0  # YOLOX pads bottom-right
+        else:
+            dx, dy = (self.in_w - nw) // 2, (self.in_h - nh) // 2
+        canvas[dy:dy + nh, dx:dx + nw] = cv2.resize(img, (nw, nh), interpolation=cv2.INTER_LINEAR)
+        if self.layout == "yolox":
+            x = canvas.astype(np.float32)                                  # BGR, 0-255
+        else:
+            x = canvas[..., ::-1].astype(np.float32) / 255.0               # RGB, 0-1
+        return np.ascontiguousarray(x.transpose(2, 0, 1)[None]), r, dx, dy
+
+    def infer(self, img: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(boxes xyxy in image pixels, scores, harpy classes) for one BGR image."""
+        x, r, dx, dy = self._letterbox(img)
+        out = self.sess.run(None, {self.input_name: x})[0][0]
+        if self.layout == "yolov8":
+            out = out.T
+            boxes_c, cls_scores = out[:, :4], out[:, 4:]
+        elif self.layout in ("yolov5", "yolox"):
+            boxes_c, cls_scores = out[:, :4], out[:, 5:] * out[:, 4:5]
+        else:
+            boxes, scores, cls = out[:, :4].astype(np.float64), out[:, 4].astype(np.float64), out[:, 5].astype(int)
+            boxes_c = None
+        if boxes_c is not None:
+            cls = cls_scores.argmax(1)
+            scores = cls_scores[np.arange(len(cls)), cls].astype(np.float64)
+            c = boxes_c.astype(np.float64)
+            boxes = np.stack([c[:, 0] - c[:, 2] / 2, c[:, 1] - c[:, 3] / 2, c[:, 0] + c[:, 2] / 2, c[:, 1] + c[:, 3] / 2], 1)
+        keep = scores >= self.cfg.score_threshold
+        if self.n_classes >= 80:
+            keep &= np.isin(cls, list(COCO_VEHICLES))
+            harpy_cls = np.array([COCO_VEHICLES.get(int(k), 0) for k in cls], np.int8)
+        else:
+            harpy_cls = np.zeros(len(cls), np.int8)
+        boxes, scores, harpy_cls = boxes[keep], scores[keep], harpy_cls[keep]
+        boxes = (boxes - [dx, dy, dx, dy]) / r
+        h, w = img.shape[:2]
+        boxes = np.clip(boxes, 0, [w, h, w, h])
+        if self.layout != "end2end" and len(boxes):
+            k = nms(boxes, scores, self.cfg.nms_iou)
+            boxes, scores, harpy_cls = boxes[k], scores[k], harpy_cls[k]
+        return boxes, scores, harpy_cls
+
+    def detect(self, img: np.ndarray):
+        """Whole frame, or overlapping tiles merged across their borders."""
+        cfg = self.cfg
+        h, w = img.shape[:2]
+        if not cfg.tile_px or (w <= cfg.tile_px and h <= cfg.tile_px):
+            return self.infer(img)
+        step = max(1, int(cfg.tile_px * (1 - cfg.tile_overlap)))
+        xs = list(range(0, max(1, w - cfg.tile_px) + 1, step))
+        ys = list(range(0, max(1, h - cfg.tile_px) + 1, step))
+        if xs[-1] + cfg.tile_px < w:
+            xs.append(w - cfg.tile_px)
+        if ys[-1] + cfg.tile_px < h:
+            ys.append(h - cfg.tile_px)
+        B, S, C = [], [], []
+        for y in ys:
+            for x in xs:
+                b, s, c = self.infer(img[y:y + cfg.tile_px, x:x + cfg.tile_px])
+                B.append(b + [x, y, x, y]); S.append(s); C.append(c)
+        boxes, scores, cls = np.concatenate(B), np.concatenate(S), np.concatenate(C)
+        if len(boxes):
+            k = nms(boxes, scores, cfg.nms_iou)
+            boxes, scores, cls = boxes[k], scores[k], cls[k]
+        return boxes, scores, cls
+
+    def on_item(self, gf: GeoFrame) -> list:
+        boxes, scores, cls = self.detect(gf.frame.image)
+        ctx = gf.ctx
+        if len(boxes):
+            corners = np.stack([boxes[:, [0, 1]], boxes[:, [2, 1]], boxes[:, [2, 3]], boxes[:, [0, 3]]], 1).reshape(-1, 2)
+            ref = corners @ ctx.A_ref[:, :2].T + ctx.A_ref[:, 2]
+            ref = ref.reshape(-1, 4, 2)
+            ref_box = np.concatenate([ref.min(1), ref.max(1)], 1)
+        else:
+            ref_box = np.zeros((0, 4))
+        return [gf, Detections(ctx=ctx, xyxy=boxes, xyxy_ref=ref_box, score=scores, cls=cls)]

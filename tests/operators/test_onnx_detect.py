@@ -1,0 +1,113 @@
+"""The ONNX detector on models made here with the onnx helper API, whose outputs are known."""
+
+import numpy as np
+import pytest
+
+onnx = pytest.importorskip("onnx")
+from onnx import TensorProto, helper  # noqa: E402
+
+from operators.onnx_detect import OnnxConfig, nms  # noqa: E402
+from streams.errors import BadInput  # noqa: E402
+
+
+def constant_model(path, out: np.ndarray, meta: dict | None = None, size=64):
+    """A model whose output is ``out`` whatever the image (plus 0 x the image's mean, to use the input)."""
+    inp = helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 3, size, size])
+    outp = helper.make_tensor_value_info("output0", TensorProto.FLOAT, list(out.shape))
+    nodes = [
+        helper.make_node("Constant", [], ["c"], value=helper.make_tensor("cv", TensorProto.FLOAT, out.shape, out.ravel())),
+        helper.make_node("ReduceMean", ["images"], ["m"], keepdims=0),
+        helper.make_node("Constant", [], ["z"], value=helper.make_tensor("zv", TensorProto.FLOAT, [], [0.0])),
+        helper.make_node("Mul", ["m", "z"], ["mz"]),
+        helper.make_node("Add", ["c", "mz"], ["output0"]),
+    ]
+    g = helper.make_graph(nodes, "g", [inp], [outp])
+    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
+    m.ir_version = 8
+    for k, v in (meta or {}).items():
+        p = m.metadata_props.add()
+        p.key, p.value = k, v
+    onnx.save(m, str(path))
+    return path
+
+
+COCO = {"names": str({i: f"class{i}" for i in range(80)}), "stride": "32"}
+IMG = np.zeros((64, 128, 3), np.uint8)  # letterboxed into 64x64: scale 0.5, 16 px of padding top and bottom
+
+
+def expected(cx, cy, w, h, pad_y=16, r=0.5):
+    return [(cx - w / 2) / r, (cy - h / 2 - pad_y) / r, (cx + w / 2) / r, (cy + h / 2 - pad_y) / r]
+
+
+def test_ultralytics_yolov8_layout(tmp_path):
+    out = np.zeros((1, 84, 3), np.float32)
+    out[0, :4, 0] = [32, 32, 16, 8]; out[0, 4 + 2, 0] = 0.9    # a car
+    out[0, :4, 1] = [33, 32, 16, 8]; out[0, 4 + 2, 1] = 0.6    # the same car again: suppressed
+    out[0, :4, 2] = [10, 30, 6, 6]; out[0, 4 + 0, 2] = 0.95    # a person: not a vehicle
+    det = OnnxConfig(str(constant_model(tmp_path / "v8.onnx", out, COCO))).build()
+    assert det.layout == "yolov8"
+    boxes, scores, cls = det.infer(IMG)
+    assert boxes.tolist() == [expected(32, 32, 16, 8)] and scores.tolist() == pytest.approx([0.9]) and cls.tolist() == [0]
+
+
+def test_yolov5_and_yolox_layouts_are_told_apart_by_the_metadata(tmp_path):
+    out = np.zeros((1, 2, 85), np.float32)
+    out[0, 0, :5] = [32, 24, 20, 10, 0.8]; out[0, 0, 5 + 7] = 0.9   # a truck, score 0.72
+    out[0, 1, :5] = [40, 40, 4, 4, 0.2]; out[0, 1, 5 + 2] = 0.9     # below the threshold
+    v5 = OnnxConfig(str(constant_model(tmp_path / "v5.onnx", out, COCO))).build()
+    assert v5.layout == "yolov5"
+    boxes, scores, cls = v5.infer(IMG)
+    assert boxes.tolist() == [expected(32, 24, 20, 10)] and scores[0] == pytest.approx(0.72) and cls.tolist() == [2]
+    yx = OnnxConfig(str(constant_model(tmp_path / "yolox.onnx", out))).build()
+    assert yx.layout == "yolox"
+    boxes, _, _ = yx.infer(IMG)  # top-left letterbox: no vertical padding
+    assert boxes.tolist() == [expected(32, 24, 20, 10, pad_y=0)]
+
+
+def test_nms_free_end2end_layout(tmp_path):
+    out = np.array([[[24, 28, 40, 36, 0.9, 0], [0, 0, 2, 2, 0.1, 0]]], np.float32)
+    det = OnnxConfig(str(constant_model(tmp_path / "e2e.onnx", out))).build()
+    assert det.layout == "end2end"
+    boxes, scores, _ = det.infer(IMG)
+    assert boxes.tolist() == [expected(32, 32, 16, 8)]
+
+
+def test_sliced_inference_merges_tile_borders(tmp_path):
+    # every tile sees a box in its centre; on a 96-px frame cut into 64-px tiles with overlap, the
+    # boxes of neighbouring tiles at the same place merge into one
+    out = np.zeros((1, 5, 1), np.float32)
+    out[0, :, 0] = [32, 32, 16, 16, 0.9]
+    one = constant_model(tmp_path / "one.onnx", out, {"names": "{0: 'vehicle'}"})
+    det = OnnxConfig(str(one), tile_px=64, tile_overlap=0.5).build()
+    boxes, _, _ = det.detect(np.zeros((64, 96, 3), np.uint8))
+    assert sorted(b[0] for b in boxes.tolist()) == [24.0, 56.0]  # tiles at x = 0, 32: two distinct places
+    # tiles 2 px apart see "the same" vehicle 2 px apart: one box after the merge
+    det2 = OnnxConfig(str(one), tile_px=64, tile_overlap=0.9).build()
+    b2, _, _ = det2.detect(np.zeros((64, 66, 3), np.uint8))
+    assert len(b2) == 1
+
+
+def test_bad_models_are_clear_errors(tmp_path):
+    junk = tmp_path / "junk.onnx"
+    junk.write_bytes(b"not a model")
+    with pytest.raises(BadInput, match="junk.onnx: not a loadable ONNX model"):
+        OnnxConfig(str(junk)).build()
+    with pytest.raises(BadInput, match="no such model file"):
+        OnnxConfig(str(tmp_path / "missing.onnx")).build()
+    weird = constant_model(tmp_path / "weird.onnx", np.zeros((1, 10), np.float32))
+    with pytest.raises(BadInput, match="weird.onnx: output shape .* not a YOLO detection layout"):
+        OnnxConfig(str(weird)).build()
+
+
+def test_runs_are_identical(tmp_path):
+    out = np.random.default_rng(0).uniform(0, 64, (1, 84, 50)).astype(np.float32)
+    out[0, 4:] = np.random.default_rng(1).uniform(0, 1, (80, 50))
+    p = constant_model(tmp_path / "r.onnx", out, COCO)
+    a = OnnxConfig(str(p), threads=1).build().infer(IMG)
+    b = OnnxConfig(str(p), threads=2).build().infer(IMG)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))
+
+
+def test_nms_keeps_the_best_of_overlapping_boxes():
+    boxes = np.array([[0, 0, 10, 10], [1, 0, 11, 10], [20, 20, 30, 30]], float)
+    assert nms(boxes, np.array([0.5, 0.9, 0.3]), 0.5).tolist() == [1, 2]
