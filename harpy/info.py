@@ -63,7 +63,9 @@ def summarize(path: str) -> dict:
             elif m.topic == topics.CALIBRATION and calib is None:
                 calib = foxglove.Calibration.decode(m.data)
             elif m.topic == topics.mavlink_topic("GLOBAL_POSITION_INT"):
-                rel_alt.append(mavlink.decode(m.data)["relative_alt"] / 1000.0)
+                ra = mavlink.decode(m.data).get("relative_alt")
+                if ra is not None:
+                    rel_alt.append((m.log_time, ra / 1000.0))
             elif m.topic == topics.mavlink_topic("CAMERA_INFORMATION") and caminfo is None:
                 caminfo = mavlink.decode(m.data)
     except LogDamaged as e:
@@ -105,7 +107,10 @@ def summarize(path: str) -> dict:
             "focal_length_mm": caminfo["focal_length"], "sensor_mm": [caminfo["sensor_size_h"], caminfo["sensor_size_v"]],
             "resolution": [caminfo["resolution_h"], caminfo["resolution_v"]]}
     out["camera"] = camera
-    alt = _stats(rel_alt)
+    # the altitude over the video (telemetry may run longer than the footage)
+    v0, v1 = first.get(topics.VIDEO), last.get(topics.VIDEO)
+    over = [a for t, a in rel_alt if v0 is None or v0 <= t <= v1]
+    alt = _stats(over or [a for _, a in rel_alt])
     out["altitude_m"] = alt
     if alt and calib is not None:
         gsd = alt["mean"] * calib.cx / calib.fx * 2 / calib.width
@@ -167,7 +172,7 @@ def render(info: dict) -> str:
         L.append("  camera: no intrinsics in the log")
     a = info["altitude_m"]
     if a:
-        L.append(f"  altitude above ground: {a['min']:.2f} .. {a['max']:.2f} m (mean {a['mean']:.2f}, "
+        L.append(f"  altitude above ground over the video: {a['min']:.2f} .. {a['max']:.2f} m (mean {a['mean']:.2f}, "
                  f"{a['n']} GLOBAL_POSITION_INT)")
     else:
         L.append("  altitude: no GLOBAL_POSITION_INT in the log")
