@@ -29,7 +29,7 @@ from scipy.optimize import linear_sum_assignment
 from operators.associate import iou_batch
 from operators.window_stats import Config as WindowConfig
 from schemas import topics
-from schemas.messages import TableRows, VehicleSamples
+from schemas.messages import VehicleSamples
 from schemas.truth import TruthFrame
 from streams.errors import BadInput
 from streams.reader import LogReader

@@ -25,7 +25,7 @@ import numpy as np
 from operators import detect, gsd_speed, kalman, stabilise, telemetry, window_stats
 from schemas import foxglove, mavlink, topics
 from schemas.messages import Detections, Frame, GeoFrame, Tracks, VehicleSamples
-from streams.errors import BadInput, HarpyError, LogDamaged, fmt_time
+from streams.errors import BadInput, HarpyError, fmt_time
 from streams.reader import LogMessage, LogReader
 from streams.runtime import Runtime, Sinks, Step
 
@@ -183,7 +183,7 @@ def run(log: str | Path, out_dir: str | Path, cfg: RunConfig, start_s: float | N
     finally:
         sinks.metadata("harpy.run", {"input": str(log), "harpy_version": __version__,
                                      "config": json.dumps(cfg.to_dict(), sort_keys=True)})
-        paths = sinks.close()
+        sinks.close()
     record = {
         "harpy_version": __version__,
         "input": {"path": str(log), "sha256": sha256_file(log), "bytes": log.stat().st_size},

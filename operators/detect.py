@@ -142,12 +142,15 @@ class MotionLogic:
             st.bg8 = np.clip(np.rint(st.bg), 0, 255).astype(np.uint8)
         b, g, r = cv2.split(cv2.absdiff(img, st.bg8))
         diff = cv2.max(cv2.max(b, g), r)
-        low = (diff > cfg.threshold_low).astype(np.uint8)
-        n, labels = cv2.connectedComponents(low, connectivity=8)
-        strong = np.zeros(n, bool)
-        strong[np.unique(labels[diff > cfg.threshold])] = True
-        strong[0] = False
-        fg = strong[labels]
+        if cfg.threshold_low >= cfg.threshold:
+            fg = diff > cfg.threshold  # no hysteresis (the default): skip the labelling
+        else:
+            low = (diff > cfg.threshold_low).astype(np.uint8)
+            n, labels = cv2.connectedComponents(low, connectivity=8)
+            strong = np.zeros(n, bool)
+            strong[np.unique(labels[diff > cfg.threshold])] = True
+            strong[0] = False
+            fg = strong[labels]
         changed = fg.astype(np.uint8) * 255
         # cast shadows: every channel darker by about the same factor (only foreground pixels tested)
         ys, xs = np.nonzero(fg)

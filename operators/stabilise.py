@@ -98,11 +98,11 @@ class Logic:
         warped = cv2.warpAffine(gray, A_proc, (gray.shape[1], gray.shape[0]), flags=cv2.INTER_LINEAR)
         moving = cv2.absdiff(warped, st.prev_gray) > cfg.motion_threshold
         moving = cv2.dilate(moving.astype(np.uint8), np.ones((9, 9), np.uint8))
-        # mask in this frame's coordinates
-        mask = cv2.warpAffine(1 - moving, cv2.invertAffineTransform(A_proc), (gray.shape[1], gray.shape[0]),
-                              flags=cv2.INTER_NEAREST, borderValue=1).astype(np.uint8) * 255
         A, inliers, ok = self._lk(gray, moving, st.last_A, S)
         if not ok:
+            # the fallback's feature mask, in this frame's coordinates (only built when needed)
+            mask = cv2.warpAffine(1 - moving, cv2.invertAffineTransform(A_proc), (gray.shape[1], gray.shape[0]),
+                                  flags=cv2.INTER_NEAREST, borderValue=1).astype(np.uint8) * 255
             A, inliers, ok = self._orb_ransac(gray, mask, S)
             if ok:
                 A2, inl2, ok2 = self._lk(gray, moving, A, S)

@@ -17,11 +17,9 @@ tie-break, whatever order the chunks lie in the file. Chunk CRCs are always chec
 from __future__ import annotations
 
 import heapq
-import io
 import os
 import struct
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Iterable, Iterator
 
 from mcap.data_stream import ReadDataStream

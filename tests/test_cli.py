@@ -7,7 +7,6 @@ import sys
 
 import pytest
 
-from harpy.cli import main
 
 from .conftest import truncated_copy
 

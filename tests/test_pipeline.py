@@ -1,8 +1,6 @@
 """`harpy run` end to end on a small recording: every output, determinism, golden outputs, bad telemetry."""
 
-import hashlib
 import json
-import shutil
 import subprocess
 import sys
 
@@ -158,7 +156,7 @@ def test_truncated_log_keeps_everything_processed(occlusion_short, tmp_path):
 
 
 def test_onnx_detector_runs_end_to_end_identically(occlusion_short, tmp_path):
-    onnx = pytest.importorskip("onnx")
+    pytest.importorskip("onnx")
     import numpy as np
 
     from .operators.test_onnx_detect import constant_model

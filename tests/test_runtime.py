@@ -1,6 +1,5 @@
 """The replay runtime: total order, frames decoded once, snapshot/resume, time ranges, damage, memory."""
 
-import pickle
 import tracemalloc
 from dataclasses import dataclass, field
 

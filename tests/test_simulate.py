@@ -27,7 +27,7 @@ def _sha(p):
 
 def test_same_arguments_same_bytes_other_seed_other_bytes(tmp_path, small_log):
     cfg = SimConfig(scenario="highway", duration_s=6.0, seed=5, fps=10.0, width=320, height=180)
-    again = simulate(tmp_path / "again.mcap", cfg, progress=False)
+    simulate(tmp_path / "again.mcap", cfg, progress=False)
     assert _sha(small_log) == _sha(tmp_path / "again.mcap")
     other = tmp_path / "other.mcap"
     simulate(other, SimConfig(**{**cfg.__dict__, "seed": 6}), progress=False)

@@ -27,10 +27,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import av
-import numpy as np
 
 from schemas import foxglove, mavlink, topics
-from streams.errors import BadInput, fmt_time
+from streams.errors import BadInput
 from streams.video import EncoderConfig, H264Encoder, i420_to_bgr, is_keyframe
 from streams.writer import LogWriter
 

@@ -195,6 +195,19 @@ class VehicleView:
     colour: np.ndarray
 
 
+class _Footprint:
+    """Rectangles on one vehicle: ``(a0, a1, b0, b1, z)`` in fractions of its length and width, at height z."""
+
+    def __init__(self, veh: VehicleView, i: int, c: float, s: float):
+        self.L, self.Wd = veh.length[i], veh.width[i]
+        self.ax, self.ay = np.array([c, s]), np.array([-s, c])
+        self.ctr = np.array([veh.x[i], veh.y[i]])
+
+    def __call__(self, a0, a1, b0, b1, z) -> np.ndarray:
+        pts = [self.ctr + self.ax * a * self.L + self.ay * b * self.Wd for a, b in ((a0, b0), (a1, b0), (a1, b1), (a0, b1))]
+        return np.array([[p[0], p[1], z] for p in pts])
+
+
 class Renderer:
     """Renders frames of one scene at one image size."""
 
@@ -216,7 +229,7 @@ class Renderer:
 
     def render(self, pose: Pose, veh: VehicleView, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(BGR image, boxes (N, 4) clipped to the image, visible fraction (N,)) for one frame."""
-        sc, scene, W, H = self.scene.sc, self.scene, self.W, self.H
+        scene, W, H = self.scene, self.W, self.H
         P = pose.projection(self.K)
         Hg = ground_homography(P) @ scene.raster_to_world()
         img = cv2.warpPerspective(scene.raster, Hg, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
@@ -228,14 +241,8 @@ class Renderer:
         order = np.argsort(veh.height, kind="stable")  # tall vehicles drawn last
         cos, sin = np.cos(veh.yaw), np.sin(veh.yaw)
         for i in order:
-            L, Wd, h = veh.length[i], veh.width[i], veh.height[i]
-            c, s = cos[i], sin[i]
-            ax = np.array([c, s]); ay = np.array([-s, c])
-            ctr = np.array([veh.x[i], veh.y[i]])
-
-            def rect(a0, a1, b0, b1, z):
-                pts = [ctr + ax * a * L + ay * b * Wd for a, b in ((a0, b0), (a1, b0), (a1, b1), (a0, b1))]
-                return np.array([[p[0], p[1], z] for p in pts])
+            h = veh.height[i]
+            rect = _Footprint(veh, i, cos[i], sin[i])
 
             sh = rect(-0.52, 0.52, -0.52, 0.52, 0.0)
             sh[:, 0] += sdx * h
@@ -248,12 +255,7 @@ class Renderer:
         for i in order:
             L, Wd, h = veh.length[i], veh.width[i], veh.height[i]
             c, s = cos[i], sin[i]
-            ax = np.array([c, s]); ay = np.array([-s, c])
-            ctr = np.array([veh.x[i], veh.y[i]])
-
-            def rect(a0, a1, b0, b1, z):
-                pts = [ctr + ax * a * L + ay * b * Wd for a, b in ((a0, b0), (a1, b0), (a1, b1), (a0, b1))]
-                return np.array([[p[0], p[1], z] for p in pts])
+            rect = _Footprint(veh, i, c, s)
 
             crng = np.random.default_rng(int(veh.colour[i]))
             k = int(crng.choice(len(_PALETTE), p=_PALETTE_P))

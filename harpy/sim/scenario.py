@@ -13,7 +13,7 @@ Towards -x the traffic stays free-flowing over a range of densities.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 

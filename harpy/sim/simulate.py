@@ -8,7 +8,6 @@ a fixed thread count.
 from __future__ import annotations
 
 import heapq
-import json
 import sys
 import time as _time
 from dataclasses import dataclass

@@ -2,7 +2,6 @@
 
 import cv2
 import numpy as np
-import pytest
 
 from operators.stabilise import Config
 from schemas.messages import Frame, GeoFrame
