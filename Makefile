@@ -6,7 +6,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench scenarios golden lint clean
+.PHONY: demo test bench scenarios detectors model golden lint clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,14 @@ bench: $(STAMP)
 
 scenarios: $(STAMP)
 	$(BIN)/python -m bench.scenarios
+
+detectors: $(STAMP)
+	$(BIN)/python -m bench.detectors
+
+# retrain the shipped detector models/harpy-vehicles.onnx (torch on the CPU; about 30 min on two cores)
+model: $(STAMP)
+	$(BIN)/pip install --quiet -e '.[test,train]'
+	$(BIN)/python -m harpy.detector.train --seed 0 --synth 6000 --steps 4000 --batch 16
 
 golden: $(STAMP)
 	$(BIN)/python -m harpy.sim.recordings

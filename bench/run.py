@@ -127,6 +127,44 @@ def tracking_only(n_vehicles: int = 100, n_frames: int = 600) -> float:
     return total / n_frames * 1000
 
 
+def detector_speed(n_frames: int = 60) -> list[tuple[str, float, int]]:
+    """(variant, ms per 1080p frame, boxes per frame) of our CNN: the whole frame at its working ground
+    resolution (the default), at the frame's own resolution, and sliced into overlapping tiles."""
+    from harpy.pipeline import DEFAULT_MODEL, RunConfig, preflight
+    from operators.onnx_detect import OnnxConfig
+    from streams.reader import LogReader
+    from schemas import topics
+    from schemas.foxglove import VideoPacket
+    from streams.video import VideoDecoder
+
+    reader = LogReader(LOG)
+    dec = None
+    frames = []
+    for m in reader.messages(topics={topics.VIDEO}):
+        pkt = VideoPacket.decode(m.data)
+        dec = dec or VideoDecoder(pkt.fmt, m.topic, str(LOG))
+        frames.extend(img for _, img in dec.decode(pkt.data, pkt.t_ns))
+        if len(frames) >= n_frames:
+            break
+    pre = preflight(reader, None, RunConfig())
+    gsd = pre["altitude_m"] / pre["fx"]
+    out = []
+    for name, cfg, native in (
+            ("whole frame, resampled to 0.2 m/px", OnnxConfig(model=str(DEFAULT_MODEL)), False),
+            ("whole frame, native resolution", OnnxConfig(model=str(DEFAULT_MODEL)), True),
+            ("sliced: 640 px tiles, 20% overlap, native", OnnxConfig(model=str(DEFAULT_MODEL), tile_px=640), True),
+            ("sliced: 640 px tiles, 20% overlap, resampled", OnnxConfig(model=str(DEFAULT_MODEL), tile_px=640), False)):
+        det = cfg.build()
+        scale = 1.0 if native else det.scale_for(gsd)
+        det.detect(frames[0], scale)  # warm-up
+        t = time.perf_counter()
+        nb = 0
+        for f in frames:
+            nb += len(det.detect(f, scale)[0])
+        out.append((name, (time.perf_counter() - t) / len(frames) * 1000, nb // len(frames)))
+    return out
+
+
 def main() -> int:
     if len(sys.argv) > 2 and sys.argv[1] == "--stage":
         print(json.dumps(stage_process(sys.argv[2])))
@@ -156,6 +194,9 @@ def main() -> int:
     print(f"{'chain without detect':<22} {1000 / no_det:10.1f} {no_det:9.2f} {no_det / (1000 / dec_fps):9.2f}")
     ms = tracking_only()
     print(f"tracking + statistics (kalman, gsd_speed, window_stats) with 100 vehicles in view: {ms:.2f} ms/frame")
+    print(f"\n{'CNN detector (models/harpy-vehicles.onnx) on 1080p frames':<48} {'frames/s':>9} {'ms/frame':>9} {'boxes':>6}")
+    for name, ms, nb in detector_speed():
+        print(f"{name:<48} {1000 / ms:9.1f} {ms:9.2f} {nb:6d}")
     return 0
 
 

@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from harpy.evaluate import evaluate
-from harpy.pipeline import RunConfig, run
+from harpy.pipeline import RunConfig, detector_config, run
 from harpy.sim.scenario import SCENARIOS
 from harpy.sim.simulate import SimConfig, simulate
 
@@ -18,18 +18,30 @@ CACHE = Path(__file__).resolve().parent / ".cache" / "scenarios"
 SEED = 21
 
 
-def main() -> int:
+def scenario_log(name: str) -> Path:
+    """The scenario's log at the seed the tests do not use (simulated once, then cached)."""
     CACHE.mkdir(parents=True, exist_ok=True)
-    names = sys.argv[1:] or list(SCENARIOS)
+    log = CACHE / f"{name}-{SEED}.mcap"
+    if not log.exists():
+        simulate(log, SimConfig(scenario=name, duration_s=150.0, seed=SEED, fps=10.0, width=960, height=540, crf=28),
+                 progress=False)
+    return log
+
+
+def main() -> int:
+    args = sys.argv[1:]
+    detector = None
+    if "--detector" in args:
+        i = args.index("--detector")
+        detector = args[i + 1]
+        del args[i:i + 2]
+    names = args or list(SCENARIOS)
     print(f"{'scenario':<14} {'P':>5} {'R':>5} {'AP50':>5} {'mIoU':>5} | {'MOTA':>5} {'IDF1':>5} {'HOTA':>5} {'IDsw':>4} | "
           f"{'spd%':>5} {'MAE':>5} | {'cnt%':>5} | {'k%':>5} {'q%':>5} {'v%':>5} | {'cap%':>5} {'kc%':>5} {'vf%':>5}")
     for name in names:
-        log = CACHE / f"{name}-{SEED}.mcap"
-        if not log.exists():
-            simulate(log, SimConfig(scenario=name, duration_s=150.0, seed=SEED, fps=10.0, width=960, height=540, crf=28),
-                     progress=False)
+        log = scenario_log(name)
         out = CACHE / f"{name}-{SEED}"
-        run(log, out, RunConfig())
+        run(log, out, RunConfig() if detector is None else RunConfig(detect=detector_config(detector)))
         r = evaluate(out, log)
         d, t, v, c, w, f = r["detection"], r["tracking"], r["speed"], r["counts"], r["windows"], r.get("fd", {})
 

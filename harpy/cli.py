@@ -74,7 +74,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("log", metavar="LOG.mcap")
     r.add_argument("-o", dest="out", required=True, metavar="DIR")
     r.add_argument("--config", help="TOML file; sections named after the steps ([detect], [kalman], [run]...)")
-    r.add_argument("--detector", help="motion (default: background modelling) or MODEL.onnx (a YOLO-family export)")
+    r.add_argument("--detector", help="harpy (default: our own CNN, models/harpy-vehicles.onnx), motion (background "
+                   "modelling, no weights) or MODEL.onnx (a YOLO-family or YOLOX export)")
     r.add_argument("--altitude", type=float, help="height above ground, m, when the telemetry lacks it or is wrong")
     r.add_argument("--start", type=float, help="start, s from the log's first message")
     r.add_argument("--end", type=float, help="end, s from the log's first message")
@@ -94,8 +95,15 @@ def _parser() -> argparse.ArgumentParser:
                        description="Compare a run folder with the /truth/vehicles of the simulated log it came from: "
                        "detection (precision, recall, AP, the paper's IoU/mAP table), tracking (MOTA, IDF1, HOTA by "
                        "TrackEval), speed, counts, Edie windows and the FD.")
-    e.add_argument("dir", metavar="DIR")
-    e.add_argument("--truth", required=True, metavar="LOG.mcap")
+    e.add_argument("dir", metavar="DIR", nargs="?", help="a `harpy run` output folder")
+    e.add_argument("--truth", metavar="LOG.mcap", help="the simulated log the run came from")
+    e.add_argument("--images", nargs="+", metavar="IMAGES_DIR",
+                   help="instead of a run: score a detector on still images with YOLO labels (folders holding images/ "
+                   "and labels/, e.g. ../shared/data/aerial-cars/datasets/test)")
+    e.add_argument("--detector", help="with --images: harpy (default) or MODEL.onnx")
+    e.add_argument("--classes", default="0", help="with --images: label classes that are the truth, comma-separated "
+                   "(default 0); boxes of other classes are ignored")
+    e.add_argument("--image-scale", type=float, default=1.0, help="with --images: resample the images by this factor")
     e.add_argument("--json", action="store_true", help="print one JSON object")
 
     d = sub.add_parser("demo", help="the default recording end to end: info, truth windows (and the pipeline, when built)")
@@ -179,8 +187,25 @@ def _fd(a) -> int:
 def _eval(a) -> int:
     import json
 
+    if a.images:
+        from harpy.detector import images
+        from harpy.pipeline import detector_config
+
+        cfg = detector_config(a.detector)
+        if not hasattr(cfg, "model"):
+            raise HarpyError("harpy eval --images: the motion detector needs a video, not stills; give harpy or MODEL.onnx")
+        try:
+            classes = tuple(int(c) for c in a.classes.split(","))
+        except ValueError:
+            raise HarpyError(f"--classes {a.classes!r}: comma-separated integers") from None
+        res = images.evaluate_images([Path(d) for d in a.images], cfg.build(), a.image_scale, classes)
+        res["detector"] = cfg.model
+        print(json.dumps(res, indent=2, sort_keys=True) if a.json else images.render(res, Path(cfg.model).name))
+        return 0
     from harpy.evaluate import evaluate, render
 
+    if not a.dir or not a.truth:
+        raise HarpyError("harpy eval: give a run folder and --truth LOG.mcap, or --images DIR")
     res = evaluate(Path(a.dir), Path(a.truth))
     print(json.dumps(res, indent=2, sort_keys=True) if a.json else render(res))
     return 0

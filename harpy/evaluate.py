@@ -38,6 +38,7 @@ from .fd import FitConfig, fit
 
 THRESHOLDS = (0.15, 0.25, 0.50, 0.75)
 VISIBLE = 0.5
+CONGESTED_KMH = 50.0  # a window of the truth slower than this is congested (free flow here is ~100 km/h)
 
 
 def load_truth(log: Path) -> dict[int, TruthFrame]:
@@ -80,19 +81,17 @@ def _ap(scores: np.ndarray, tps: np.ndarray, n_gt: int) -> float:
     return float(np.sum((mrec[idx + 1] - mrec[idx]) * mpre[idx + 1]))
 
 
-def detection_metrics(dets: pl.DataFrame, truth: dict[int, TruthFrame]) -> dict:
-    by_t = _groups(dets, ["x0_px", "y0_px", "x1_px", "y1_px", "score"])
+def score_detections(frames) -> dict:
+    """The detection keys of PRODUCT.md from ``frames``: an iterable of (detections (n, 5) x0 y0 x1 y1
+    score, truth boxes (m, 4), ignored boxes (k, 4)) per image. Greedy matching by score at each IoU
+    threshold (COCO style); a detection on an ignored box is neither right nor wrong."""
+    frames = list(frames)
     res = {}
     for thr in THRESHOLDS:
         scores, tps, ious = [], [], []
         n_gt = 0
-        for t, tf in truth.items():
-            if t not in by_t and not len(dets):
-                continue
-            vis = tf.visible >= VISIBLE
-            gt, ign = tf.box_px[vis], tf.box_px[(tf.visible > 0) & ~vis]
+        for d, gt, ign in frames:
             n_gt += len(gt)
-            d = by_t.get(t, np.zeros((0, 5)))
             order = np.argsort(-d[:, 4], kind="stable")
             M = iou_batch(d[order, :4], gt)
             Mi = iou_batch(d[order, :4], ign)
@@ -120,6 +119,48 @@ def detection_metrics(dets: pl.DataFrame, truth: dict[int, TruthFrame]) -> dict:
         "map_pct": {str(int(t * 100)): 100.0 * res[t]["ap"] for t in THRESHOLDS},
         "truth_boxes": r50["n_gt"], "detections": r50["tp"] + r50["fp"],
     }
+
+
+def detection_metrics(dets: pl.DataFrame, truth: dict[int, TruthFrame]) -> dict:
+    by_t = _groups(dets, ["x0_px", "y0_px", "x1_px", "y1_px", "score"])
+
+    def frames():
+        for t, tf in truth.items():
+            vis = tf.visible >= VISIBLE
+            yield by_t.get(t, np.zeros((0, 5))), tf.box_px[vis], tf.box_px[(tf.visible > 0) & ~vis]
+    return score_detections(frames())
+
+
+def congested_recall(dets: pl.DataFrame, truth: dict[int, TruthFrame], windows: pl.DataFrame,
+                     max_speed_kmh: float = CONGESTED_KMH) -> dict:
+    """Recall (IoU 0.5) of the vehicles inside congested windows: windows of the truth whose space-mean
+    speed is under ``max_speed_kmh``, the branch of the FD a motion detector loses first."""
+    cong = windows.filter((pl.col("lane") == 0) & (pl.col("speed_kmh") < max_speed_kmh) & (pl.col("density_vpkm") > 0))
+    if len(cong) == 0:
+        return {"recall": None, "truth_boxes": 0, "windows": 0, "max_speed_kmh": max_speed_kmh}
+    W = cong.select("direction", "x0_m", "x1_m", "t0_ns", "t1_ns").to_numpy()
+    by_t = _groups(dets, ["x0_px", "y0_px", "x1_px", "y1_px"])
+    n_gt = found = 0
+    for t, tf in truth.items():
+        vis = tf.visible >= VISIBLE
+        if not vis.any():
+            continue
+        w = W[(W[:, 3] <= t) & (t < W[:, 4])]
+        if not len(w):
+            continue
+        x, dirn = tf.x_m[vis], tf.direction[vis]
+        inside = ((dirn[:, None] == w[None, :, 0]) & (x[:, None] >= w[None, :, 1]) & (x[:, None] < w[None, :, 2])).any(1)
+        gt = tf.box_px[vis][inside]
+        if not len(gt):
+            continue
+        d = by_t.get(t, np.zeros((0, 4)))
+        n_gt += len(gt)
+        if len(d):
+            M = iou_batch(gt, d)
+            r, c = linear_sum_assignment(-M)
+            found += int((M[r, c] >= 0.5).sum())
+    return {"recall": 100.0 * found / n_gt if n_gt else None, "truth_boxes": n_gt, "windows": len(cong),
+            "max_speed_kmh": max_speed_kmh}
 
 
 def _match_tracks(tracks: dict, truth: dict[int, TruthFrame], min_iou: float):
@@ -215,6 +256,7 @@ def evaluate(run_dir: Path, log: Path) -> dict:
     origin = int(windows["t0_ns"].min()) if len(windows) else min(truth)
     wcfg = WindowConfig(x_range_m=xr, window_s=cfg["window_s"], cell_m=cfg["cell_m"] or None, origin_ns=origin)
     tt = truth_tables(truth, wcfg)
+    out["detection"]["congested"] = congested_recall(dets, truth, tt["windows"])
     tc = tt.get("crossings", pl.DataFrame({"line": []}))
     out["counts"] = {"truth": len(tc), "estimated": len(crossings),
                      "error_pct": float(100.0 * abs(len(crossings) - len(tc)) / max(1, len(tc))),
@@ -242,11 +284,12 @@ def evaluate(run_dir: Path, log: Path) -> dict:
 
             def err(k):
                 return float(100.0 * abs(e[k] - fd_true[k]) / fd_true[k]) if fd_true[k] else None
+            keys = ("capacity_vph", "critical_density_vpkm", "free_flow_speed_kmh", "jam_density_vpkm")
             out["fd"] = {"model": best, "capacity_error_pct": err("capacity_vph"),
                          "critical_density_error_pct": err("critical_density_vpkm"),
                          "free_flow_speed_error_pct": err("free_flow_speed_kmh"),
-                         "estimated": {k: e[k] for k in ("capacity_vph", "critical_density_vpkm", "free_flow_speed_kmh")},
-                         "truth": {k: fd_true[k] for k in ("capacity_vph", "critical_density_vpkm", "free_flow_speed_kmh")}}
+                         "jam_density_error_pct": err("jam_density_vpkm") if fd_true.get("jam_density_vpkm") else None,
+                         "estimated": {k: e.get(k) for k in keys}, "truth": {k: fd_true.get(k) for k in keys}}
     return out
 
 
@@ -261,8 +304,12 @@ def render(res: dict) -> str:
          f"  speed: MAE {s['mae_kmh']:.2f} km/h, RMSE {s['rmse_kmh']:.2f} km/h, accuracy {s['accuracy_pct']:.1f}% ({s['samples']} samples)",
          f"  counts: truth {c['truth']}, estimated {c['estimated']}, error {c['error_pct']:.1f}%",
          f"  windows ({w['windows']}): density MAPE {w['density_mape_pct']:.1f}%, flow {w['flow_mape_pct']:.1f}%, speed {w['speed_mape_pct']:.1f}%"]
+    cg = d.get("congested", {})
+    if cg.get("recall") is not None:
+        L.insert(2, f"    in congested windows (< {cg['max_speed_kmh']:.0f} km/h): recall {cg['recall']:.1f}% of {cg['truth_boxes']} boxes")
     if "fd" in res:
         f = res["fd"]
+        jam = "" if f.get("jam_density_error_pct") is None else f", jam density {f['jam_density_error_pct']:.1f}%"
         L.append(f"  fd ({f['model']}): capacity error {f['capacity_error_pct']:.1f}%, critical density {f['critical_density_error_pct']:.1f}%, "
-                 f"free-flow speed {f['free_flow_speed_error_pct']:.1f}%")
+                 f"free-flow speed {f['free_flow_speed_error_pct']:.1f}%{jam}")
     return "\n".join(L)

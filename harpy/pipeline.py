@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from operators import detect, gsd_speed, kalman, stabilise, telemetry, window_stats
+from operators.onnx_detect import OnnxConfig
 from schemas import foxglove, mavlink, topics
 from schemas.messages import Detections, Frame, GeoFrame, Tracks, VehicleSamples
 from streams.errors import BadInput, HarpyError, fmt_time
@@ -32,6 +33,7 @@ from streams.runtime import Runtime, Sinks, Step
 from . import __version__
 from .outputs import TrackOutputs, detection_outputs
 
+DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "harpy-vehicles.onnx"  # our own CNN (models/README.md)
 EDGE_MARGIN_M = 15.0  # tracks are confirmed a few frames after a vehicle enters: keep the stretch clear of that
 SECTIONS = ("telemetry", "stabilise", "detect", "kalman", "gsd_speed", "window_stats", "run")
 
@@ -40,7 +42,7 @@ SECTIONS = ("telemetry", "stabilise", "detect", "kalman", "gsd_speed", "window_s
 class RunConfig:
     telemetry: telemetry.Config = telemetry.Config()
     stabilise: stabilise.Config = stabilise.Config()
-    detect: object = detect.MotionConfig()  # MotionConfig, or operators.onnx_detect.OnnxConfig
+    detect: object = OnnxConfig(model=str(DEFAULT_MODEL))  # our CNN; or detect.MotionConfig, or another OnnxConfig
     kalman: kalman.Config = kalman.Config()
     gsd_speed: gsd_speed.Config = gsd_speed.Config()
     window_s: float = 30.0
@@ -58,9 +60,25 @@ class RunConfig:
         return plain(self)
 
 
+def detector_config(name: str | None):
+    """``harpy`` (our own CNN, the default), ``motion`` (background modelling) or a model file MODEL.onnx."""
+    if name in (None, "harpy"):
+        return OnnxConfig(model=str(DEFAULT_MODEL))
+    if name == "motion":
+        return detect.MotionConfig()
+    if not str(name).endswith(".onnx"):
+        raise BadInput(f"--detector {name!r}: harpy (our CNN, the default), motion, or a model file MODEL.onnx")
+    return OnnxConfig(model=str(name))
+
+
 def load_config(path: str | None, altitude_m: float | None = None, detector: str | None = None) -> RunConfig:
-    """The run's configuration from a TOML file (sections = steps) and the command-line overrides."""
+    """The run's configuration from a TOML file (sections = steps) and the command-line overrides.
+
+    The detector is chosen first (``--detector``), so that a ``[detect]`` section sets the fields of
+    the chosen one."""
     cfg = RunConfig()
+    if detector is not None:
+        cfg = dataclasses.replace(cfg, detect=detector_config(detector))
     if path:
         try:
             data = tomllib.loads(Path(path).read_text())
@@ -81,14 +99,8 @@ def load_config(path: str | None, altitude_m: float | None = None, detector: str
         if not (np.isfinite(altitude_m) and altitude_m > 0):
             raise BadInput(f"--altitude must be a positive number of metres, got {altitude_m}")
         cfg = dataclasses.replace(cfg, telemetry=dataclasses.replace(cfg.telemetry, altitude_m=altitude_m))
-    if detector not in (None, "motion"):
-        if not str(detector).endswith(".onnx"):
-            raise BadInput(f"--detector {detector!r}: 'motion' or a model file MODEL.onnx")
-        from operators.onnx_detect import OnnxConfig
-
-        onnx_cfg = OnnxConfig(model=str(detector))
-        onnx_cfg.build()  # a wrong model file is an error now, not after the first frames
-        cfg = dataclasses.replace(cfg, detect=onnx_cfg)
+    if hasattr(cfg.detect, "model"):
+        cfg.detect.build()  # a wrong model file is an error now, not after the first frames
     return cfg
 
 

@@ -46,12 +46,19 @@ def _solve(cost: np.ndarray, allowed: np.ndarray):
     return np.stack([r[ok], k[ok]], 1).astype(np.int64)
 
 
+def unmatched(n: int, matched: np.ndarray) -> np.ndarray:
+    """Indices in range(n) not in ``matched``, ascending (a mask: cheaper than a set difference)."""
+    free = np.ones(n, bool)
+    free[matched] = False
+    return np.nonzero(free)[0]
+
+
 def associate_iou(tracks_xyxy: np.ndarray, dets_xyxy: np.ndarray, min_iou: float):
     """Stage 1. Returns (matches (K, 2) [track, det], unmatched dets, unmatched tracks)."""
     iou = iou_batch(tracks_xyxy, dets_xyxy)
     m = _solve(1.0 - iou, iou >= min_iou)
-    ud = np.setdiff1d(np.arange(len(dets_xyxy)), m[:, 1])
-    ut = np.setdiff1d(np.arange(len(tracks_xyxy)), m[:, 0])
+    ud = unmatched(len(dets_xyxy), m[:, 1])
+    ut = unmatched(len(tracks_xyxy), m[:, 0])
     return m, ud, ut
 
 
@@ -66,6 +73,6 @@ def associate_distance(pred_xy: np.ndarray, S_inv: np.ndarray, det_xy: np.ndarra
     d2 = np.einsum("nmi,nij,nmj->nm", nu, S_inv, nu)
     dist = np.linalg.norm(nu, axis=2)
     m = _solve(d2, (d2 <= chi2_gate) & (dist <= max_gate_m))
-    ud = np.setdiff1d(np.arange(len(det_xy)), m[:, 1])
-    ut = np.setdiff1d(np.arange(len(pred_xy)), m[:, 0])
+    ud = unmatched(len(det_xy), m[:, 1])
+    ut = unmatched(len(pred_xy), m[:, 0])
     return m, ud, ut

@@ -24,7 +24,7 @@ import numpy as np
 
 from schemas.messages import Detections, Tracks
 
-from .associate import associate_distance, associate_iou
+from .associate import associate_distance, associate_iou, unmatched
 
 _FIELDS = ("id", "X", "P", "wh", "hits", "last_meas_ns", "confirmed")
 
@@ -141,7 +141,7 @@ class Logic:
         st.select(keep)
         measured = measured[keep]
         # new tentative tracks
-        new = np.setdiff1d(np.arange(len(dref)), di)
+        new = unmatched(len(dref), di)
         if len(new):
             k = len(new)
             X = np.zeros((k, 4))

@@ -26,6 +26,7 @@ optimisation level (FACTS.md: bit-identical outputs across runs and thread count
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,6 +34,7 @@ import cv2
 import numpy as np
 
 from schemas.messages import Detections, GeoFrame
+from schemas.truth import CLASSES
 from streams.errors import BadInput
 
 COCO_VEHICLES = {2: 0, 7: 2, 5: 3}  # COCO car, truck, bus -> harpy car, truck, bus (schemas.truth.CLASSES)
@@ -59,12 +61,12 @@ def nms(boxes: np.ndarray, scores: np.ndarray, iou: float) -> np.ndarray:
 @dataclass(frozen=True)
 class OnnxConfig:
     """``model``: path of the .onnx file; ``score_threshold``: lowest score kept (raise: fewer false
-    boxes, more misses); ``nms_iou``: overlap above which the weaker box goes; ``tile_px``: tile size
+    boxes, more misses; default: the model's own ``score_threshold`` metadata, else 0.3); ``nms_iou``: overlap above which the weaker box goes; ``tile_px``: tile size
     for sliced inference (0: the whole frame at once); ``tile_overlap``: fraction shared by
     neighbouring tiles; ``threads``: ONNX Runtime intra-op threads (fixed for reproducibility)."""
 
     model: str
-    score_threshold: float = 0.3
+    score_threshold: float | None = None
     nms_iou: float = 0.5
     tile_px: int = 0
     tile_overlap: float = 0.2
@@ -93,13 +95,25 @@ class OnnxDetector:
         except Exception as e:  # onnxruntime raises its own exception types for bad files
             raise BadInput(f"{p}: not a loadable ONNX model: {str(e).splitlines()[0][:200]}") from None
         inp = self.sess.get_inputs()[0]
-        if len(inp.shape) != 4 or not all(isinstance(d, int) for d in inp.shape[2:]):
-            raise BadInput(f"{p}: input {inp.name} has shape {inp.shape}; expected (1, 3, H, W) with a fixed H and W")
-        self.input_name = inp.name
-        self.in_h, self.in_w = int(inp.shape[2]), int(inp.shape[3])
         meta = self.sess.get_modelmeta().custom_metadata_map
+        if len(inp.shape) != 4 or inp.shape[1] != 3:
+            raise BadInput(f"{p}: input {inp.name} has shape {inp.shape}; expected (1, 3, H, W)")
+        self.input_name = inp.name
+        # a fixed (H, W): frames are letterboxed into it; a free one: frames are resampled to the
+        # model's working ground resolution (metadata gsd_m) and padded to a multiple of its stride
+        self.dynamic = not all(isinstance(d, int) for d in inp.shape[2:])
+        self.in_h, self.in_w = (None, None) if self.dynamic else (int(inp.shape[2]), int(inp.shape[3]))
+        try:
+            self.stride = int(meta.get("stride", 32))
+            self.gsd_m = float(meta["gsd_m"]) if "gsd_m" in meta else None
+            self.score_threshold = (cfg.score_threshold if cfg.score_threshold is not None
+                                    else float(meta.get("score_threshold", 0.3)))
+        except ValueError:
+            raise BadInput(f"{p}: unreadable 'stride', 'gsd_m' or 'score_threshold' in the model's metadata") from None
         out = self.sess.get_outputs()[0].shape
         self.layout, self.n_classes = self._layout(p, out, meta)
+        self.class_map = self._class_map(p, meta)
+        self.sha256 = hashlib.sha256(p.read_bytes()).hexdigest()
 
     @staticmethod
     def _layout(p: Path, shape, meta) -> tuple[str, int]:
@@ -115,6 +129,8 @@ class OnnxDetector:
                 n = len(ast.literal_eval(meta["names"]))
             except (ValueError, SyntaxError):
                 raise BadInput(f"{p}: unreadable 'names' in the model's metadata") from None
+            if b == 6 and str(meta.get("end2end", "")).lower() in ("true", "1"):
+                return "end2end", n  # NMS-free exports say so (a one-class YOLOv5 has 6 columns too)
             if a == 4 + n:
                 return "yolov8", n
             if b == 5 + n:
@@ -128,6 +144,21 @@ class OnnxDetector:
                 return "yolox", b - 5
         raise BadInput(f"{p}: output shape {shape}: unknown detection layout (yolov5, yolov8, yolox or end2end)")
 
+    @staticmethod
+    def _class_map(p: Path, meta) -> np.ndarray | None:
+        """Model class index -> harpy class, where the model names its classes after ours (car, van...)."""
+        import ast
+
+        if "names" not in meta:
+            return None
+        names = ast.literal_eval(meta["names"])
+        if isinstance(names, dict):
+            names = [names[k] for k in sorted(names)]
+        names = [str(n).lower() for n in names]
+        if len(names) < 80 and set(names) <= set(CLASSES):
+            return np.array([CLASSES.index(n) for n in names], np.int8)
+        return None
+
     def snapshot(self):
         return None
 
@@ -135,8 +166,17 @@ class OnnxDetector:
         return []
 
     # -- one image ------------------------------------------------------------------------------
-    def _letterbox(self, img: np.ndarray):
+    def _letterbox(self, img: np.ndarray, scale: float = 1.0):
         h, w = img.shape[:2]
+        if self.dynamic:
+            nw, nh = max(1, int(round(w * scale))), max(1, int(round(h * scale)))
+            r = nw / w
+            pw, ph = -(-nw // self.stride) * self.stride, -(-nh // self.stride) * self.stride
+            canvas = np.full((ph, pw, 3), 114, np.uint8)
+            interp = cv2.INTER_AREA if r < 1 else cv2.INTER_LINEAR
+            canvas[:nh, :nw] = img if (nw, nh) == (w, h) else cv2.resize(img, (nw, nh), interpolation=interp)
+            x = canvas[..., ::-1].astype(np.float32) * np.float32(1 / 255.0)
+            return np.ascontiguousarray(x.transpose(2, 0, 1)[None]), r, 0, 0
         r = min(self.in_w / w, self.in_h / h)
         nw, nh = int(round(w * r)), int(round(h * r))
         canvas = np.full((self.in_h, self.in_w, 3), 114, np.uint8)
@@ -151,9 +191,15 @@ class OnnxDetector:
             x = canvas[..., ::-1].astype(np.float32) / 255.0               # RGB, 0-1
         return np.ascontiguousarray(x.transpose(2, 0, 1)[None]), r, dx, dy
 
-    def infer(self, img: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def scale_for(self, gsd_m: float | None) -> float:
+        """Resampling factor taking a frame of ground resolution ``gsd_m`` to the model's own (1: as it is)."""
+        if not self.dynamic or self.gsd_m is None or gsd_m is None or not np.isfinite(gsd_m) or gsd_m <= 0:
+            return 1.0
+        return round(gsd_m / self.gsd_m * 64) / 64  # in steps of 1/64: one input size while the altitude wobbles
+
+    def infer(self, img: np.ndarray, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(boxes xyxy in image pixels, scores, harpy classes) for one BGR image."""
-        x, r, dx, dy = self._letterbox(img)
+        x, r, dx, dy = self._letterbox(img, scale)
         out = self.sess.run(None, {self.input_name: x})[0][0]
         if self.layout == "yolov8":
             out = out.T
@@ -168,8 +214,10 @@ class OnnxDetector:
             scores = cls_scores[np.arange(len(cls)), cls].astype(np.float64)
             c = boxes_c.astype(np.float64)
             boxes = np.stack([c[:, 0] - c[:, 2] / 2, c[:, 1] - c[:, 3] / 2, c[:, 0] + c[:, 2] / 2, c[:, 1] + c[:, 3] / 2], 1)
-        keep = scores >= self.cfg.score_threshold
-        if self.n_classes >= 80:
+        keep = scores >= self.score_threshold
+        if self.class_map is not None:
+            harpy_cls = self.class_map[np.clip(cls, 0, len(self.class_map) - 1)]
+        elif self.n_classes >= 80:
             keep &= np.isin(cls, list(COCO_VEHICLES))
             harpy_cls = np.array([COCO_VEHICLES.get(int(k), 0) for k in cls], np.int8)
         else:
@@ -183,12 +231,12 @@ class OnnxDetector:
             boxes, scores, harpy_cls = boxes[k], scores[k], harpy_cls[k]
         return boxes, scores, harpy_cls
 
-    def detect(self, img: np.ndarray):
-        """Whole frame, or overlapping tiles merged across their borders."""
+    def detect(self, img: np.ndarray, scale: float = 1.0):
+        """Whole frame, or overlapping tiles (``tile_px`` frame pixels) merged across their borders."""
         cfg = self.cfg
         h, w = img.shape[:2]
         if not cfg.tile_px or (w <= cfg.tile_px and h <= cfg.tile_px):
-            return self.infer(img)
+            return self.infer(img, scale)
         step = max(1, int(cfg.tile_px * (1 - cfg.tile_overlap)))
         xs = list(range(0, max(1, w - cfg.tile_px) + 1, step))
         ys = list(range(0, max(1, h - cfg.tile_px) + 1, step))
@@ -199,7 +247,7 @@ class OnnxDetector:
         B, S, C = [], [], []
         for y in ys:
             for x in xs:
-                b, s, c = self.infer(img[y:y + cfg.tile_px, x:x + cfg.tile_px])
+                b, s, c = self.infer(img[y:y + cfg.tile_px, x:x + cfg.tile_px], scale)
                 B.append(b + [x, y, x, y]); S.append(s); C.append(c)
         boxes, scores, cls = np.concatenate(B), np.concatenate(S), np.concatenate(C)
         if len(boxes):
@@ -208,8 +256,8 @@ class OnnxDetector:
         return boxes, scores, cls
 
     def on_item(self, gf: GeoFrame) -> list:
-        boxes, scores, cls = self.detect(gf.frame.image)
         ctx = gf.ctx
+        boxes, scores, cls = self.detect(gf.frame.image, self.scale_for(ctx.gsd_m))
         if len(boxes):
             corners = np.stack([boxes[:, [0, 1]], boxes[:, [2, 1]], boxes[:, [2, 3]], boxes[:, [0, 3]]], 1).reshape(-1, 2)
             ref = corners @ ctx.A_ref[:, :2].T + ctx.A_ref[:, 2]

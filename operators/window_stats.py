@@ -147,6 +147,52 @@ class EdieLogic:
             win = int((tm - o) // wn)
             self._add(win, d, lane, cell, abs(xb - xa) * (u1 - u0), (tb - ta) * (u1 - u0) / _NS, vid)
 
+    def _segments(self, t: int, vids: list, prev: list, xb: np.ndarray) -> None:
+        """The segments from each vehicle's last sample to now: those inside one cell and one window
+        (nearly all) summed per (window, direction, lane, cell) at once, the others split piece by piece."""
+        o, wn, edges = self.st.origin_ns, self._win_ns, self._edges
+        ta = np.array([p[0] for p in prev], np.int64)
+        xa = np.array([p[1] for p in prev])
+        d = np.array([p[2] for p in prev], np.int64)
+        lane = np.array([p[3] for p in prev], np.int64)
+        wa = (ta - o) // wn
+        wb = (t - o) // wn
+        nc = len(edges) - 1
+        ca = np.minimum(np.searchsorted(edges, xa, "right") - 1, nc - 1)
+        cb = np.minimum(np.searchsorted(edges, xb, "right") - 1, nc - 1)
+        lo, hi = edges[0], edges[-1]
+        simple = (wa == wb) & (ca == cb) & (xa >= lo) & (xa < hi) & (xb >= lo) & (xb < hi)
+        for i in np.nonzero(~simple)[0].tolist():
+            self._segment(vids[i], int(ta[i]), float(xa[i]), t, float(xb[i]), int(d[i]), int(lane[i]))
+        s = np.nonzero(simple)[0]
+        if not len(s):
+            return
+        dist = np.abs(xb[s] - xa[s])
+        dt = (t - ta[s]) / _NS
+        vid_s = np.array(vids, np.int64)[s]
+        w, dd, ll, cc = wa[s], d[s], lane[s], ca[s]
+        with_lane = ll != 0  # every piece counts in lane 0 (all lanes) and, where known, in its own lane
+        W = np.concatenate([w, w[with_lane]]); D = np.concatenate([dd, dd[with_lane]])
+        Ln = np.concatenate([np.zeros_like(ll), ll[with_lane]]); C = np.concatenate([cc, cc[with_lane]])
+        dist = np.concatenate([dist, dist[with_lane]]); dt = np.concatenate([dt, dt[with_lane]])
+        V = np.concatenate([vid_s, vid_s[with_lane]])
+        keys = np.stack([W, D, Ln, C], 1)
+        uk, inv = np.unique(keys, axis=0, return_inverse=True)
+        inv = inv.ravel()
+        sd = np.bincount(inv, weights=dist, minlength=len(uk))
+        st_ = np.bincount(inv, weights=dt, minlength=len(uk))
+        order = np.argsort(inv, kind="stable")
+        cuts = np.searchsorted(inv[order], np.arange(len(uk) + 1))
+        for j, key in enumerate(map(tuple, uk.tolist())):
+            self.st.groups.add((key[1], key[2]))
+            acc = self.st.sums.get(key)
+            if acc is None:
+                acc = self.st.sums[key] = [0.0, 0.0]
+                self.st.ids[key] = set()
+            acc[0] += float(sd[j])
+            acc[1] += float(st_[j])
+            self.st.ids[key].update(V[order[cuts[j]:cuts[j + 1]]].tolist())
+
     def on_item(self, item: VehicleSamples) -> list:
         st, cfg = self.st, self.cfg
         t = int(item.t_ns)
@@ -154,10 +200,12 @@ class EdieLogic:
             st.origin_ns = cfg.origin_ns if cfg.origin_ns is not None else t
             st.first_ns = t
         gap_ns = int(round(cfg.max_gap_s * _NS))
-        for vid, x, d, lane in zip(item.id.tolist(), item.x_m.tolist(), item.direction.tolist(), item.lane.tolist()):
-            prev = st.last.get(vid)
-            if prev is not None and 0 < t - prev[0] <= gap_ns:
-                self._segment(vid, prev[0], prev[1], t, x, prev[2], prev[3])
+        ids, xs = item.id.tolist(), item.x_m.tolist()
+        prev = [st.last.get(v) for v in ids]
+        k = [i for i, p in enumerate(prev) if p is not None and 0 < t - p[0] <= gap_ns]
+        if k:
+            self._segments(t, [ids[i] for i in k], [prev[i] for i in k], np.array([xs[i] for i in k]))
+        for vid, x, d, lane in zip(ids, xs, item.direction.tolist(), item.lane.tolist()):
             st.last[vid] = (t, x, d, lane)
         st.watermark_ns = t
         # evict vehicles not seen for longer than the gap, in sorted order (determinism)
@@ -263,26 +311,33 @@ class CountLogic:
         t = int(item.t_ns)
         gap = int(cfg.max_gap_s * 1e9)
         rows = {"t_ns": [], "id": [], "line": [], "line_x_m": [], "direction": [], "event": []}
-        for vid, x, d in zip(item.id.tolist(), item.x_m.tolist(), item.direction.tolist()):
-            prev = st.last.get(vid)
+        ids, xs, ds = item.id.tolist(), item.x_m.tolist(), item.direction.tolist()
+        prev = [st.last.get(v) for v in ids]
+        for vid, x in zip(ids, xs):
             st.last[vid] = (t, x)
-            if prev is None or not 0 < t - prev[0] <= gap or x == prev[1]:
-                continue
-            t0, x0 = prev
-            lo, hi = min(x0, x), max(x0, x)
-            for k in np.nonzero((lines > lo) & (lines <= hi))[0].tolist():
+        k = [i for i, p in enumerate(prev) if p is not None and 0 < t - p[0] <= gap and xs[i] != p[1]]
+        if k:
+            x0s = np.array([prev[i][1] for i in k])
+            x1s = np.array([xs[i] for i in k])
+            lo, hi = np.minimum(x0s, x1s), np.maximum(x0s, x1s)
+            hit = (lines[None, :] > lo[:, None]) & (lines[None, :] <= hi[:, None])
+            for r, kk in zip(*np.nonzero(hit)):  # row-major: vehicles in input order, lines ascending
+                i = k[r]
+                vid, x, d = ids[i], xs[i], ds[i]
+                t0, x0 = prev[i]
+                kk = int(kk)
                 done = st.crossed.setdefault(vid, set())
-                if k in done:
+                if kk in done:
                     continue
-                done.add(k)
-                u = (lines[k] - x0) / (x - x0)
+                done.add(kk)
+                u = (lines[kk] - x0) / (x - x0)
                 first, last = (0, len(lines) - 1) if d > 0 else (len(lines) - 1, 0)
                 rows["t_ns"].append(int(round(t0 + u * (t - t0))))
                 rows["id"].append(vid)
-                rows["line"].append(k)
-                rows["line_x_m"].append(float(lines[k]))
+                rows["line"].append(kk)
+                rows["line_x_m"].append(float(lines[kk]))
                 rows["direction"].append(d)
-                rows["event"].append("inflow" if k == first else "outflow" if k == last else "pass")
+                rows["event"].append("inflow" if kk == first else "outflow" if kk == last else "pass")
         for vid in sorted(k for k, v in st.last.items() if t - v[0] > gap):
             del st.last[vid]
             st.crossed.pop(vid, None)

@@ -211,8 +211,10 @@ class _Footprint:
 class Renderer:
     """Renders frames of one scene at one image size."""
 
-    def __init__(self, scene: Scene, K: np.ndarray, width: int, height: int, seed: int, noise_sigma: float):
+    def __init__(self, scene: Scene, K: np.ndarray, width: int, height: int, seed: int, noise_sigma: float,
+                 palette: np.ndarray | None = None):
         self.scene, self.K, self.W, self.H = scene, K, width, height
+        self.palette = _PALETTE if palette is None else np.asarray(palette, float)  # body colours, BGR (10, 3)
         rng = np.random.default_rng(np.random.SeedSequence([seed, 0x2015E]))
         self.rng = rng
         pad = 32
@@ -259,7 +261,7 @@ class Renderer:
 
             crng = np.random.default_rng(int(veh.colour[i]))
             k = int(crng.choice(len(_PALETTE), p=_PALETTE_P))
-            body = np.clip(_PALETTE[k] * crng.uniform(0.85, 1.1), 0, 255)
+            body = np.clip(self.palette[k] * crng.uniform(0.85, 1.1), 0, 255)
             cls = int(veh.cls[i])
             uvs = [self._poly(img, P, rect(-0.5, 0.5, -0.5, 0.5, 0.5 * h), tuple(body * 0.8))]
             if cls == 0 or cls == 1:  # car / van: roof, windscreen, rear window

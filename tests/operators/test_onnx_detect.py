@@ -12,7 +12,8 @@ from streams.errors import BadInput  # noqa: E402
 
 def constant_model(path, out: np.ndarray, meta: dict | None = None, size=64):
     """A model whose output is ``out`` whatever the image (plus 0 x the image's mean, to use the input)."""
-    inp = helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 3, size, size])
+    dims = [1, 3, size, size] if size else [1, 3, "height", "width"]  # size None: any H, W
+    inp = helper.make_tensor_value_info("images", TensorProto.FLOAT, dims)
     outp = helper.make_tensor_value_info("output0", TensorProto.FLOAT, list(out.shape))
     nodes = [
         helper.make_node("Constant", [], ["c"], value=helper.make_tensor("cv", TensorProto.FLOAT, out.shape, out.ravel())),
@@ -111,3 +112,31 @@ def test_runs_are_identical(tmp_path):
 def test_nms_keeps_the_best_of_overlapping_boxes():
     boxes = np.array([[0, 0, 10, 10], [1, 0, 11, 10], [20, 20, 30, 30]], float)
     assert nms(boxes, np.array([0.5, 0.9, 0.3]), 0.5).tolist() == [1, 2]
+
+
+def _gf(img, gsd):
+    from schemas.messages import Frame, GeoFrame
+    from tests.operators.helpers import ctx
+
+    h, w = img.shape[:2]
+    c = ctx(0.0, gsd=gsd, W=w, H=h)
+    return GeoFrame(frame=Frame(t_ns=0, index=0, image=img), ctx=c)
+
+
+def test_free_size_model_sees_frames_at_its_working_ground_resolution(tmp_path):
+    # our own model's kind: any H, W; metadata gsd_m = 0.2 m/px, classes named after harpy's
+    out = np.array([[[10, 10, 30, 20, 0.9, 1], [40, 8, 60, 16, 0.8, 2], [0, 0, 4, 4, 0.1, 0]]], np.float32)
+    meta = {"names": "['car', 'van', 'truck', 'bus']", "gsd_m": "0.2", "stride": "32", "score_threshold": "0.5"}
+    p = constant_model(tmp_path / "free.onnx", out, meta, size=None)
+    det = OnnxConfig(str(p)).build()
+    assert det.dynamic and det.score_threshold == 0.5
+    # a frame at 0.1 m/px is resampled by 0.5, so model pixels are 2 frame pixels
+    img = np.zeros((200, 300, 3), np.uint8)
+    res = det.on_item(_gf(img, 0.1))[1]
+    assert np.allclose(res.xyxy, [[20, 20, 60, 40], [80, 16, 120, 32]])
+    assert res.cls.tolist() == [1, 2]  # van, truck: the model's names mapped onto harpy's classes
+    assert det._letterbox(img, det.scale_for(0.1))[0].shape == (1, 3, 128, 160)  # 100 x 150 padded to stride 32
+    # its own threshold is overridden by the configuration's
+    assert len(OnnxConfig(str(p), score_threshold=0.05).build().on_item(_gf(img, 0.1))[1].xyxy) == 3
+    # no usable ground resolution: the frame as it is
+    assert np.allclose(det.on_item(_gf(img, float("nan")))[1].xyxy[0], [10, 10, 30, 20])

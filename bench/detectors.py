@@ -1,0 +1,63 @@
+"""``make detectors``: our CNN and the motion detector side by side, on every simulator scenario and
+on the real nadir images of ``../shared/data/aerial-cars`` (class 0, cars).
+
+Per scenario (150 s at 960x540, 10 fps, seed 21, the logs of ``make scenarios``): the paper's table
+(IoU % and mAP % at IoU 15, 25, 50, 75 %), recall in congested windows, and the end-to-end
+``harpy eval`` figures of a run with each detector. Then the real images: the CNN only (the motion
+detector needs video), at the images' own resolution.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from bench.scenarios import CACHE, SEED, scenario_log
+from harpy.evaluate import THRESHOLDS, evaluate
+from harpy.pipeline import RunConfig, detector_config, run
+from harpy.sim.scenario import SCENARIOS
+
+AERIAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "aerial-cars" / "datasets"
+
+
+def _g(x):
+    return float("nan") if x is None else x
+
+
+def main() -> int:
+    names = sys.argv[1:] or list(SCENARIOS)
+    th = [str(int(t * 100)) for t in THRESHOLDS]
+    head = " ".join(f"IoU{t:>3}" for t in th) + " " + " ".join(f"mAP{t:>3}" for t in th)
+    print(f"{'scenario':<14} {'detector':<7} {head} | {'Rcong':>5} | {'IDF1':>5} {'MOTA':>5} | {'spd%':>5} {'cnt%':>5} "
+          f"{'k%':>5} {'q%':>5} | {'cap%':>5} {'kc%':>5} {'kj%':>5}")
+    for name in names:
+        log = scenario_log(name)
+        for det in ("motion", "harpy"):
+            out = CACHE / f"{name}-{SEED}-{det}"
+            run(log, out, RunConfig(detect=detector_config(det)))
+            r = evaluate(out, log)
+            d, t, v, c, w, f = r["detection"], r["tracking"], r["speed"], r["counts"], r["windows"], r.get("fd", {})
+            table = " ".join(f"{d['iou_pct'][k]:6.1f}" for k in th) + " " + " ".join(f"{d['map_pct'][k]:6.1f}" for k in th)
+            print(f"{name:<14} {det:<7} {table} | {_g(d['congested']['recall']):5.1f} | {t['idf1']:5.1f} {t['mota']:5.1f} | "
+                  f"{_g(v['accuracy_pct']):5.1f} {c['error_pct']:5.1f} {_g(w['density_mape_pct']):5.1f} "
+                  f"{_g(w['flow_mape_pct']):5.1f} | {_g(f.get('capacity_error_pct')):5.1f} "
+                  f"{_g(f.get('critical_density_error_pct')):5.1f} {_g(f.get('jam_density_error_pct')):5.1f}", flush=True)
+    if not AERIAL.exists():
+        print(f"real images: skipped, {AERIAL} is absent")
+        return 0
+    from harpy.detector.images import evaluate_images
+
+    folders = [AERIAL / s for s in ("train", "valid", "test") if (AERIAL / s / "images").exists()]
+    cfg = detector_config("harpy")
+    det = cfg.build()
+    for label, fs in (("aerial-cars valid+test", [f for f in folders if f.name != "train"]), ("aerial-cars all", folders)):
+        for scale in (1.0,):
+            r = evaluate_images(fs, det, scale)
+            table = " ".join(f"{r['iou_pct'][k]:6.1f}" for k in th) + " " + " ".join(f"{r['map_pct'][k]:6.1f}" for k in th)
+            print(f"{label:<22} harpy {table} | P {r['precision']:.1f} R {r['recall']:.1f} AP50 {r['ap50']:.1f} "
+                  f"({r['images']} images, {r['truth_boxes']} cars, {r['ms_per_image']:.1f} ms/image)", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

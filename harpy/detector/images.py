@@ -1,0 +1,85 @@
+"""``harpy eval --images DIR``: a detector scored on still images with YOLO labels.
+
+A folder holds ``images/`` and ``labels/`` (one ``class cx cy w h`` line per box, normalised),
+as Roboflow and Ultralytics export them. Boxes of the ``--classes`` given (default 0: the cars
+of ``../shared/data/aerial-cars``) are the truth; boxes of every other class are ignored (a
+detection on them is neither right nor wrong: that set's classes 1-3 are unnamed). The keys are
+those of the run evaluation's ``detection`` (precision, recall, AP50, the paper's IoU/mAP
+table at 15/25/50/75 %).
+
+Only appearance detectors can be scored on stills: the motion detector needs a video.
+Images are fed at their own resolution unless ``--image-scale`` resamples them (the model's
+working resolution is 0.2 m/px; the ground resolution of a still is not known).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from streams.errors import BadInput
+
+IMAGE_EXT = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
+
+
+def load_folder(folder: Path, classes: tuple[int, ...] = (0,)):
+    """Yield (image path, BGR image, truth boxes (m, 4), ignored boxes (k, 4)) for a YOLO-labelled folder."""
+    folder = Path(folder)
+    img_dir = folder / "images"
+    if not img_dir.is_dir():
+        raise BadInput(f"{folder}: no images/ folder (expected images/ and labels/ in YOLO format)")
+    paths = sorted(p for p in img_dir.iterdir() if p.suffix.lower() in IMAGE_EXT)
+    if not paths:
+        raise BadInput(f"{img_dir}: no images")
+    for p in paths:
+        img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        if img is None:
+            raise BadInput(f"{p}: not a readable image")
+        h, w = img.shape[:2]
+        lab = folder / "labels" / (p.stem + ".txt")
+        rows = []
+        if lab.exists():
+            for k, line in enumerate(lab.read_text().splitlines(), 1):
+                parts = line.split()
+                if not parts:
+                    continue
+                try:
+                    rows.append([float(v) for v in parts[:5]])
+                except ValueError:
+                    raise BadInput(f"{lab}: line {k}: not 'class cx cy w h'") from None
+        a = np.array(rows, float).reshape(-1, 5)
+        boxes = np.c_[(a[:, 1] - a[:, 3] / 2) * w, (a[:, 2] - a[:, 4] / 2) * h,
+                      (a[:, 1] + a[:, 3] / 2) * w, (a[:, 2] + a[:, 4] / 2) * h]
+        is_t = np.isin(a[:, 0].astype(int), classes)
+        yield p, img, boxes[is_t], boxes[~is_t]
+
+
+def evaluate_images(folders: list[Path], detector, scale: float = 1.0, classes: tuple[int, ...] = (0,)) -> dict:
+    """Score ``detector`` (an :class:`operators.onnx_detect.OnnxDetector`) on every image of ``folders``."""
+    from harpy.evaluate import score_detections
+
+    frames, n_img, t_det = [], 0, 0.0
+    for folder in folders:
+        for _, img, gt, ign in load_folder(folder, classes):
+            t0 = time.perf_counter()
+            boxes, scores, _ = detector.detect(img, scale)
+            t_det += time.perf_counter() - t0
+            frames.append((np.c_[boxes, scores], gt, ign))
+            n_img += 1
+    res = score_detections(frames)
+    res.update({"images": n_img, "folders": [str(f) for f in folders], "classes": list(classes), "scale": scale,
+                "ms_per_image": 1000.0 * t_det / max(1, n_img)})
+    return res
+
+
+def render(res: dict, name: str) -> str:
+    return "\n".join([
+        f"{name} on {res['images']} images ({', '.join(res['folders'])}), {res['truth_boxes']} truth boxes",
+        f"  precision {res['precision']:.1f}%, recall {res['recall']:.1f}%, AP50 {res['ap50']:.1f}%, mean IoU {res['mean_iou']:.1f}%",
+        "    IoU threshold %:  " + "  ".join(f"{k:>6}" for k in res["iou_pct"]),
+        "    IoU %:            " + "  ".join(f"{v:6.2f}" for v in res["iou_pct"].values()),
+        "    mAP %:            " + "  ".join(f"{v:6.2f}" for v in res["map_pct"].values()),
+    ])

@@ -1,0 +1,378 @@
+"""Train Harpy's own vehicle detector and export it to ONNX (``make model``; needs the ``train`` extra).
+
+The model (:class:`Net`) is a compact anchor-free detector in the manner of CenterNet / TTFNet,
+for top-down vehicles at the working ground resolution (``synth.WORK_GSD_M``, 0.2 m/px, where a
+car is about 22 x 9 px): a plain VGG-like backbone to stride 16, a two-step feature pyramid back
+to stride 4, and three heads at stride 4:
+
+* ``heat``: one vehicle-centre heatmap (focal loss on elliptic Gaussians, as TTFNet);
+* ``box``: distances from the cell centre to the four box edges (GIoU loss on every cell of the
+  Gaussian's core, weighted by it: many supervised cells per vehicle, so it learns quickly);
+* ``cls``: car / van / truck / bus (cross-entropy, only on images whose classes are known).
+
+Decoding is part of the exported graph: 3 x 3 peak picking, top-K, gather. The ONNX file
+takes (1, 3, H, W) RGB in [0, 1] of any H, W divisible by 32 and returns (1, K, 6) rows
+``x0, y0, x1, y1, score, class`` (the ``end2end`` layout of :mod:`operators.onnx_detect`);
+its metadata carry ``names``, ``gsd_m`` (the ground resolution to resample frames to) and
+``stride``.
+
+Training data: :mod:`harpy.detector.synth` renders (seed ``--seed``) and the real road images
+of ``../shared/data/vehicles-oblique-ccby`` (train split only, CC BY 4.0, credited in the model
+card), shrunk so that their vehicles come near the working size. ``../shared/data/aerial-cars``
+is never read here: it is the real-image evaluation set.
+
+Reproducible: the same seed, step count and thread count give the same weights on one machine
+(torch deterministic algorithms, data order and augmentation from the seed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import math
+import sys
+import time
+from multiprocessing import Pool
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from . import synth
+
+ROOT = Path(__file__).resolve().parents[2]
+OBLIQUE = ROOT.parent / "shared" / "data" / "vehicles-oblique-ccby"
+CROP = 256
+STRIDE = 4
+NAMES = ["car", "van", "truck", "bus"]
+
+
+def conv(cin, cout, s=1, d=1):
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, s, d, dilation=d, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+
+
+class Net(nn.Module):
+    def __init__(self, c=(16, 32, 48, 64), head=24):
+        super().__init__()
+        c1, c2, c3, c4 = c
+        self.s2 = conv(3, c1, 2)
+        self.s4 = conv(c1, c2, 2)
+        self.s8 = nn.Sequential(conv(c2, c3, 2), conv(c3, c3))
+        self.s16 = nn.Sequential(conv(c3, c4, 2), conv(c4, c4), conv(c4, c4, d=2))
+        self.lat16 = nn.Conv2d(c4, c3, 1)
+        self.f8 = conv(c3, c3)
+        self.lat8 = nn.Conv2d(c3, c2, 1)
+        self.f4 = conv(c2, head)
+        self.heat = nn.Conv2d(head, 1, 1)
+        self.box = nn.Conv2d(head, 4, 1)
+        self.cls = nn.Conv2d(head, len(NAMES), 1)
+        nn.init.constant_(self.heat.bias, -4.6)
+
+    def forward(self, x):
+        x4 = self.s4(self.s2(x))
+        x8 = self.s8(x4)
+        x16 = self.s16(x8)
+        f8 = self.f8(x8 + F.interpolate(self.lat16(x16), scale_factor=2.0, mode="nearest"))
+        f4 = self.f4(x4 + F.interpolate(self.lat8(f8), scale_factor=2.0, mode="nearest"))
+        return self.heat(f4), self.box(f4), self.cls(f4)
+
+
+class Exported(nn.Module):
+    """The net with its decoding: (1, 3, H, W) RGB 0-1 -> (1, K, 6) x0, y0, x1, y1, score, class."""
+
+    def __init__(self, net: Net, k: int = 512):
+        super().__init__()
+        self.net, self.k = net, k
+
+    def forward(self, x):
+        hm, box, cls = self.net(x)
+        heat = torch.sigmoid(hm)
+        peak = F.max_pool2d(heat, 3, 1, 1)
+        heat = heat * (peak == heat).to(heat.dtype)
+        w = heat.shape[3]
+        scores, idx = torch.topk(heat.flatten(1), self.k)
+        ys = torch.div(idx, w, rounding_mode="floor").to(x.dtype)
+        xs = (idx - torch.div(idx, w, rounding_mode="floor") * w).to(x.dtype)
+        d = torch.gather(box.flatten(2), 2, idx[:, None, :].expand(-1, 4, -1))
+        d = STRIDE * torch.exp(d.clamp(-6.0, 6.0))
+        cx, cy = (xs + 0.5) * STRIDE, (ys + 0.5) * STRIDE
+        c = torch.gather(cls.flatten(2), 2, idx[:, None, :].expand(-1, len(NAMES), -1)).argmax(1).to(x.dtype)
+        return torch.stack([cx - d[:, 0], cy - d[:, 1], cx + d[:, 2], cy + d[:, 3], scores, c], -1)
+
+
+# -- data -------------------------------------------------------------------------------------------
+def _synth_one(args):
+    seed, i = args
+    s = synth.sample(seed, i)
+    return s["image"], np.c_[s["boxes"], s["visible"], s["cls"]].astype(np.float32)
+
+
+def synth_set(seed: int, n: int, cache: Path) -> list:
+    f = cache / f"synth-{seed}-{n}.npz"
+    if f.exists():
+        z = np.load(f)
+        return [(z["images"][i], z[f"l{i}"]) for i in range(n)]
+    with Pool(2) as pool:
+        out = pool.map(_synth_one, [(seed, i) for i in range(n)], chunksize=16)
+    cache.mkdir(parents=True, exist_ok=True)
+    np.savez(f, images=np.stack([o[0] for o in out]), **{f"l{i}": o[1] for i, o in enumerate(out)})
+    return out
+
+
+def oblique_set(split: str = "train") -> list:
+    """The CC BY road images at half size, boxes xyxy px, visible 1, class unknown (-1)."""
+    out = []
+    for img_path in sorted(glob.glob(str(OBLIQUE / split / "images" / "*"))):
+        lab = Path(img_path.replace("/images/", "/labels/")).with_suffix(".txt")
+        img = cv2.imread(img_path, cv2.IMREAD_COLOR)
+        if img is None or not lab.exists():
+            continue
+        img = cv2.resize(img, (320, 320), interpolation=cv2.INTER_AREA)
+        rows = [list(map(float, ln.split()[:5])) for ln in lab.read_text().splitlines() if ln.strip()]
+        a = np.array(rows, np.float32).reshape(-1, 5)
+        b = np.c_[(a[:, 1] - a[:, 3] / 2) * 320, (a[:, 2] - a[:, 4] / 2) * 320, (a[:, 1] + a[:, 3] / 2) * 320,
+                  (a[:, 2] + a[:, 4] / 2) * 320, np.ones(len(a)), -np.ones(len(a))].astype(np.float32)
+        out.append((img, b))
+    return out
+
+
+def augment(rng, img, lab, scale_range):
+    """Random scale, rotation by quarter turns, flips and a CROP x CROP crop; boxes follow."""
+    s = rng.uniform(*scale_range)
+    h, w = img.shape[:2]
+    k = int(rng.integers(4))
+    M = cv2.getRotationMatrix2D((w / 2, h / 2), 90 * k, s)
+    tx, ty = rng.uniform(-0.25, 0.25, 2) * CROP * s
+    M[:, 2] += (CROP / 2 - w / 2 + tx, CROP / 2 - h / 2 + ty)
+    if rng.random() < 0.5:
+        M[0] = -M[0]; M[0, 2] += CROP
+    out = cv2.warpAffine(img, M, (CROP, CROP), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    b = lab[:, :4]
+    corners = np.stack([b[:, [0, 1]], b[:, [2, 1]], b[:, [2, 3]], b[:, [0, 3]]], 1) @ M[:, :2].T + M[:, 2]
+    nb = np.c_[corners.min(1), corners.max(1)]
+    area = (nb[:, 2] - nb[:, 0]) * (nb[:, 3] - nb[:, 1])
+    cl = np.clip(nb, 0, CROP)
+    inside = (cl[:, 2] - cl[:, 0]) * (cl[:, 3] - cl[:, 1]) / np.maximum(area, 1e-6)
+    vis = lab[:, 4] * np.where(inside > 0.6, 1.0, 0.3 * (inside > 0))  # mostly cut off: ignored, not negative
+    return out, np.c_[cl, vis, lab[:, 5]].astype(np.float32)
+
+
+def targets(lab):
+    """Heatmap, its weight (0 over ignored vehicles), box targets + weights, class targets at stride 4."""
+    g = CROP // STRIDE
+    heat = np.zeros((g, g), np.float32)
+    ign = np.zeros((g, g), bool)
+    boxw = np.zeros((g, g), np.float32)
+    boxt = np.zeros((4, g, g), np.float32)
+    clst = np.full((g, g), -1, np.int64)
+    yy, xx = np.mgrid[0:g, 0:g].astype(np.float32)
+    cxs, cys = (xx + 0.5) * STRIDE, (yy + 0.5) * STRIDE
+    areas = (lab[:, 2] - lab[:, 0]) * (lab[:, 3] - lab[:, 1])
+    for r in lab[np.argsort(-areas)]:  # small boxes last: they win the cells they share
+        x0, y0, x1, y1, vis, c = r
+        bw, bh = x1 - x0, y1 - y0
+        if bw < 2 or bh < 2:
+            continue
+        cx, cy = (x0 + x1) / 2 / STRIDE, (y0 + y1) / 2 / STRIDE
+        sx, sy = max(0.5, 0.54 * bw / STRIDE / 6 * 2), max(0.5, 0.54 * bh / STRIDE / 6 * 2)
+        gk = np.exp(-((xx + 0.5 - cx) ** 2 / (2 * sx * sx) + (yy + 0.5 - cy) ** 2 / (2 * sy * sy)))
+        if vis < 0.5:
+            ign |= gk > 0.05
+            continue
+        heat = np.maximum(heat, gk)
+        py, px = min(g - 1, int(cy)), min(g - 1, int(cx))
+        heat[py, px] = 1.0  # the cell holding the centre is the peak
+        core = (gk > 0.3) & (cxs > x0) & (cxs < x1) & (cys > y0) & (cys < y1)
+        core[py, px] = True
+        gk[py, px] = 1.0
+        boxw[core] = gk[core]
+        boxt[:, core] = np.stack([cxs[core] - x0, cys[core] - y0, x1 - cxs[core], y1 - cys[core]])
+        if c >= 0:
+            clst[core & (gk > 0.5)] = int(c)
+            clst[py, px] = int(c)
+    hw = np.where(ign & (heat < 0.99), 0.0, 1.0).astype(np.float32)
+    return heat, hw, boxt, boxw, clst
+
+
+def batch(rng, synth_data, real_data, n, real_frac):
+    xs, H, HW, BT, BW, CT = [], [], [], [], [], []
+    for _ in range(n):
+        if real_data and rng.random() < real_frac:
+            img, lab = real_data[rng.integers(len(real_data))]
+            img, lab = augment(rng, img, lab, (0.35, 0.8))
+        else:
+            img, lab = synth_data[rng.integers(len(synth_data))]
+            img, lab = augment(rng, img, lab, (0.8, 1.25))
+        h, hw, bt, bw, ct = targets(lab)
+        xs.append(img[..., ::-1].transpose(2, 0, 1)); H.append(h); HW.append(hw); BT.append(bt); BW.append(bw); CT.append(ct)
+    x = torch.from_numpy(np.ascontiguousarray(np.stack(xs))).float() / 255.0
+    return x, *(torch.from_numpy(np.stack(a)) for a in (H, HW, BT, BW, CT))
+
+
+# -- losses -----------------------------------------------------------------------------------------
+def focal(pred_logit, gt, weight):
+    p = torch.sigmoid(pred_logit).clamp(1e-4, 1 - 1e-4)
+    pos = gt.ge(0.99).float()
+    pos_l = -torch.log(p) * (1 - p) ** 2 * pos
+    neg_l = -torch.log(1 - p) * p ** 2 * (1 - gt) ** 4 * (1 - pos) * weight
+    return (pos_l.sum() + neg_l.sum()) / pos.sum().clamp(min=1.0)
+
+
+def giou_loss(pred, tgt, w):
+    m = w > 0
+    if not m.any():
+        return pred.sum() * 0
+    p = STRIDE * torch.exp(pred.clamp(-6, 6)).permute(0, 2, 3, 1)[m]
+    t = tgt.permute(0, 2, 3, 1)[m]
+    ww = w[m]
+    ap = (p[:, 0] + p[:, 2]) * (p[:, 1] + p[:, 3])
+    at = (t[:, 0] + t[:, 2]) * (t[:, 1] + t[:, 3])
+    iw = torch.minimum(p[:, 0], t[:, 0]) + torch.minimum(p[:, 2], t[:, 2])
+    ih = torch.minimum(p[:, 1], t[:, 1]) + torch.minimum(p[:, 3], t[:, 3])
+    inter = iw * ih
+    union = ap + at - inter
+    ew = torch.maximum(p[:, 0], t[:, 0]) + torch.maximum(p[:, 2], t[:, 2])
+    eh = torch.maximum(p[:, 1], t[:, 1]) + torch.maximum(p[:, 3], t[:, 3])
+    enc = ew * eh
+    giou = inter / union - (enc - union) / enc
+    return ((1 - giou) * ww).sum() / ww.sum()
+
+
+# -- export -----------------------------------------------------------------------------------------
+def fuse(net: Net) -> Net:
+    """Fold every BatchNorm into its convolution (eval mode), for a smaller, faster graph."""
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    for mod in net.modules():
+        if isinstance(mod, nn.Sequential):
+            for i in range(len(mod) - 1):
+                if isinstance(mod[i], nn.Conv2d) and isinstance(mod[i + 1], nn.BatchNorm2d):
+                    mod[i] = fuse_conv_bn_eval(mod[i], mod[i + 1])
+                    mod[i + 1] = nn.Identity()
+    return net
+
+
+def export(net: Net, path: Path, meta: dict) -> None:
+    import onnx
+
+    net = fuse(net.eval())
+    model = Exported(net).eval()
+    x = torch.zeros(1, 3, 320, 320)
+    tmp = path.with_suffix(".tmp.onnx")
+    import warnings
+
+    warnings.filterwarnings("ignore", category=DeprecationWarning)  # the TorchScript exporter: no onnxscript needed
+    torch.onnx.export(model, (x,), str(tmp), input_names=["images"], output_names=["detections"],
+                      dynamic_axes={"images": {2: "height", 3: "width"}}, opset_version=17, dynamo=False)
+    m = onnx.load(str(tmp))
+    for k, v in meta.items():
+        p = m.metadata_props.add()
+        p.key, p.value = k, str(v)
+    m.producer_name = "harpy"
+    onnx.save(m, str(tmp))
+    tmp.replace(path)
+
+
+def calibrate(model_path: Path, seed: int, n: int = 64) -> dict:
+    """Held-out renders (seed ``seed + 1000``, never trained on): the score threshold of the best F1 at
+    IoU 0.5, and precision, recall, AP50, mean IoU there. Real images are not used for this."""
+    from harpy.evaluate import score_detections
+    from operators.onnx_detect import OnnxConfig
+
+    det = OnnxConfig(str(model_path), score_threshold=0.05).build()
+    raw = []
+    for i in range(n):
+        s = synth.sample(seed + 1000, i)
+        boxes, scores, _ = det.detect(s["image"], det.scale_for(s["gsd_m"]))
+        vis = s["visible"] >= 0.5
+        raw.append((np.c_[boxes, scores], s["boxes"][vis], s["boxes"][~vis]))
+    best = None
+    for thr in np.arange(0.1, 0.71, 0.05):
+        r = score_detections([(d[d[:, 4] >= thr], g, i) for d, g, i in raw])
+        f1 = 2 * r["precision"] * r["recall"] / max(1e-9, r["precision"] + r["recall"])
+        if best is None or f1 > best[0] + 1e-9:
+            best = (f1, round(float(thr), 2), r)
+    f1, thr, r = best
+    return {"score_threshold": thr, "f1": f1, "precision": r["precision"], "recall": r["recall"], "ap50": r["ap50"],
+            "mean_iou": r["mean_iou"], "images": n, "vehicles": r["truth_boxes"], "seed": seed + 1000}
+
+
+def finish(net: Net, out: Path, meta: dict, seed: int) -> None:
+    """Export, calibrate the score threshold on held-out renders, export again with it in the metadata."""
+    export(net, out, meta)
+    cal = calibrate(out, seed)
+    meta = dict(meta, score_threshold=cal["score_threshold"], heldout=json.dumps(cal, sort_keys=True))
+    net2 = Net()
+    net2.load_state_dict(torch.load(out.with_suffix(".pt")))
+    export(net2, out, meta)
+    print(f"held-out renders ({cal['images']} images, {cal['vehicles']} vehicles): threshold {cal['score_threshold']}, "
+          f"precision {cal['precision']:.1f}%, recall {cal['recall']:.1f}%, AP50 {cal['ap50']:.1f}%, "
+          f"mean IoU {cal['mean_iou']:.1f}%")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="train Harpy's vehicle detector and export it to ONNX")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--synth", type=int, default=6000, help="simulator images to render")
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--batch", type=int, default=24)
+    ap.add_argument("--lr", type=float, default=3e-3)
+    ap.add_argument("--real-frac", type=float, default=0.2, help="fraction of each batch from the CC BY road images")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--cache", default=str(ROOT / ".cache" / "detector"))
+    ap.add_argument("-o", "--out", default=str(ROOT / "models" / "harpy-vehicles.onnx"))
+    ap.add_argument("--export-only", action="store_true", help="export and calibrate the weights OUT.pt, no training")
+    a = ap.parse_args(argv)
+    torch.manual_seed(a.seed)
+    torch.use_deterministic_algorithms(True)
+    torch.set_num_threads(a.threads)
+    rng = np.random.default_rng(a.seed)
+    t0 = time.time()
+    out = Path(a.out)
+    if a.export_only:
+        meta = json.loads(out.with_suffix(".json").read_text())
+        net = Net()
+        net.load_state_dict(torch.load(out.with_suffix(".pt")))
+        finish(net, out, meta, a.seed)
+        return 0
+    syn = synth_set(a.seed, a.synth, Path(a.cache))
+    real = oblique_set("train") if OBLIQUE.exists() else []
+    print(f"data: {len(syn)} simulator images, {len(real)} CC BY road images ({time.time() - t0:.0f} s)", flush=True)
+    net = Net()
+    opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=a.steps, pct_start=0.1)
+    net.train()
+    log = []
+    for step in range(a.steps):
+        x, h, hw, bt, bw, ct = batch(rng, syn, real, a.batch, a.real_frac)
+        ph, pb, pc = net(x)
+        lh = focal(ph[:, 0], h, hw)
+        lb = giou_loss(pb, bt, bw)
+        lc = F.cross_entropy(pc, ct, ignore_index=-1) if (ct >= 0).any() else pc.sum() * 0
+        loss = lh + 2.0 * lb + 0.2 * lc
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        if step % 50 == 0 or step == a.steps - 1:
+            log.append({"step": step, "heat": lh.item(), "box": lb.item(), "cls": lc.item()})
+            print(f"step {step:5d}  heat {lh.item():.3f}  giou {lb.item():.3f}  cls {lc.item():.3f}  "
+                  f"({time.time() - t0:.0f} s)", flush=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(net.state_dict(), out.with_suffix(".pt"))
+    meta = {"names": repr(NAMES), "end2end": True, "gsd_m": synth.WORK_GSD_M, "stride": 32, "harpy_model": "harpy-vehicles",
+            "train": json.dumps({"seed": a.seed, "synth": a.synth, "steps": a.steps, "batch": a.batch, "lr": a.lr,
+                                 "real_frac": a.real_frac, "real_images": len(real), "threads": a.threads,
+                                 "torch": torch.__version__, "train_s": round(time.time() - t0)})}
+    out.with_suffix(".json").write_text(json.dumps(meta, indent=1) + "\n")
+    finish(net, out, meta, a.seed)
+    print(f"wrote {out} ({out.stat().st_size / 1e3:.0f} kB) in {time.time() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,104 @@
+"""Our own detector: its training images, the shipped model, and scoring on labelled stills."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from harpy.cli import main
+from harpy.detector import synth
+from harpy.detector.images import evaluate_images
+from harpy.evaluate import score_detections
+from harpy.pipeline import DEFAULT_MODEL, detector_config
+from operators.onnx_detect import OnnxConfig
+from streams.errors import BadInput
+
+
+def test_training_images_are_deterministic_and_their_boxes_sane():
+    a, b = synth.sample(5, 3), synth.sample(5, 3)
+    assert np.array_equal(a["image"], b["image"]) and np.array_equal(a["boxes"], b["boxes"])
+    c = synth.sample(5, 4)  # the next view of the same painted scene: another image
+    assert not np.array_equal(a["image"], c["image"])
+    for s in (a, c):
+        bx = s["boxes"]
+        assert s["image"].shape == (320, 320, 3) and len(bx) > 0
+        assert (bx[:, 2] > bx[:, 0]).all() and (bx[:, 3] > bx[:, 1]).all()
+        assert bx.min() >= 0 and bx.max() <= 320
+        assert ((s["visible"] >= 0) & (s["visible"] <= 1)).all() and set(s["cls"].tolist()) <= {0, 1, 2, 3}
+        assert 0.13 <= s["gsd_m"] <= 0.33
+
+
+def test_the_shipped_model_finds_vehicles_in_renders_it_never_saw():
+    """Held-out renders (a seed training never used): precision and recall at IoU 0.5 of at least 0.9."""
+    det = OnnxConfig(str(DEFAULT_MODEL)).build()
+    assert det.dynamic and det.gsd_m == synth.WORK_GSD_M and det.layout == "end2end"
+    frames = []
+    for i in range(24):
+        s = synth.sample(424242, i)
+        boxes, scores, _ = det.detect(s["image"], det.scale_for(s["gsd_m"]))
+        vis = s["visible"] >= 0.5
+        frames.append((np.c_[boxes, scores], s["boxes"][vis], s["boxes"][~vis]))
+    r = score_detections(frames)
+    print(f"held-out renders: precision {r['precision']:.1f}%, recall {r['recall']:.1f}%, AP50 {r['ap50']:.1f}%, "
+          f"mean IoU {r['mean_iou']:.1f}% ({r['truth_boxes']} vehicles)")
+    assert r["truth_boxes"] > 300
+    assert r["precision"] >= 90 and r["recall"] >= 90
+
+
+def _still_folder(tmp_path):
+    d = tmp_path / "stills"
+    (d / "images").mkdir(parents=True)
+    (d / "labels").mkdir()
+    for k in range(2):
+        cv2.imwrite(str(d / "images" / f"im{k}.png"), np.full((100, 200, 3), 90, np.uint8))
+        # class 0 at (10, 10)-(30, 20) px; class 2 (ignored) at (40, 8)-(60, 16); class 0 nobody finds (150, 50)-(170, 60)
+        lines = ["0 0.1 0.15 0.1 0.1", "2 0.25 0.12 0.1 0.08"] + (["0 0.8 0.55 0.1 0.1"] if k == 1 else [])
+        (d / "labels" / f"im{k}.txt").write_text("\n".join(lines) + "\n")
+    return d
+
+
+def test_stills_are_scored_with_other_classes_ignored(tmp_path):
+    from tests.operators.test_onnx_detect import constant_model
+
+    out = np.array([[[10, 10, 30, 20, 0.9, 0], [40, 8, 60, 16, 0.8, 0]]], np.float32)
+    model = constant_model(tmp_path / "m.onnx", out, {"names": "['car']", "end2end": "True", "stride": "32"}, size=None)
+    d = _still_folder(tmp_path)
+    r = evaluate_images([d], OnnxConfig(str(model)).build())
+    assert r["images"] == 2 and r["truth_boxes"] == 3
+    assert r["precision"] == 100.0  # the box on the class-2 vehicle is neither right nor wrong
+    assert r["recall"] == pytest.approx(200 / 3)
+    assert r["iou_pct"]["50"] == pytest.approx(100.0)
+
+    assert main(["eval", "--images", str(d), "--detector", "motion"]) != 0
+    assert main(["eval", "--images", str(tmp_path / "nowhere")]) != 0
+
+
+def test_eval_images_cli_prints_json(tmp_path, capsys):
+    from tests.operators.test_onnx_detect import constant_model
+
+    out = np.array([[[10, 10, 30, 20, 0.9, 0]]], np.float32)
+    model = constant_model(tmp_path / "m.onnx", out, {"names": "['car']", "end2end": "True"}, size=None)
+    d = _still_folder(tmp_path)
+    assert main(["eval", "--images", str(d), "--detector", str(model), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert set(res["iou_pct"]) == {"15", "25", "50", "75"} and res["images"] == 2
+
+
+def test_detector_names():
+    assert detector_config(None).model == str(DEFAULT_MODEL) == detector_config("harpy").model
+    assert type(detector_config("motion")).__name__ == "MotionConfig"
+    with pytest.raises(BadInput, match="harpy .* motion"):
+        detector_config("yolo")
+
+
+def test_training_runs_and_exports_a_model_the_detector_reads(tmp_path):
+    pytest.importorskip("torch", reason="training needs the optional 'train' extra (torch); make model installs it")
+    from harpy.detector import train
+
+    out = tmp_path / "tiny.onnx"
+    assert train.main(["--synth", "16", "--steps", "2", "--batch", "4", "--cache", str(tmp_path), "-o", str(out)]) == 0
+    det = OnnxConfig(str(out)).build()
+    assert det.dynamic and det.layout == "end2end" and det.class_map.tolist() == [0, 1, 2, 3]
+    boxes, scores, cls = det.detect(np.zeros((256, 320, 3), np.uint8))
+    assert boxes.shape[1] == 4 and len(boxes) == len(scores) == len(cls)
