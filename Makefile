@@ -29,10 +29,10 @@ scenarios: $(STAMP)
 detectors: $(STAMP)
 	$(BIN)/python -m bench.detectors
 
-# retrain the shipped detector models/harpy-vehicles.onnx (torch on the CPU; about 30 min on two cores)
+# retrain the shipped detector models/harpy-vehicles.onnx (torch on the CPU; about 30 min on two cores idle)
 model: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[test,train]'
-	$(BIN)/python -m harpy.detector.train --seed 0 --synth 6000 --steps 4000 --batch 16
+	$(BIN)/python -m harpy.detector.train --seed 0 --synth 6000 --steps 5000 --batch 16
 
 golden: $(STAMP)
 	$(BIN)/python -m harpy.sim.recordings

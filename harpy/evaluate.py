@@ -278,18 +278,21 @@ def evaluate(run_dir: Path, log: Path) -> dict:
         if "best" in fd_run:
             best = fd_run["best"]
             tf_ = tw.filter(pl.col("density_vpkm") > 0)
-            fd_true = fit(tf_["density_vpkm"].to_numpy(), tf_["speed_kmh"].to_numpy(), models=(best,),
-                          cfg=FitConfig(n_boot=0))["models"][best]
-            e = fd_run["models"][best]
-
-            def err(k):
-                return float(100.0 * abs(e[k] - fd_true[k]) / fd_true[k]) if fd_true[k] else None
+            models = tuple(m for m in fd_run["models"] if "capacity_vph" in fd_run["models"][m])
+            fd_true = fit(tf_["density_vpkm"].to_numpy(), tf_["speed_kmh"].to_numpy(), models=models,
+                          cfg=FitConfig(n_boot=0))["models"]
             keys = ("capacity_vph", "critical_density_vpkm", "free_flow_speed_kmh", "jam_density_vpkm")
-            out["fd"] = {"model": best, "capacity_error_pct": err("capacity_vph"),
-                         "critical_density_error_pct": err("critical_density_vpkm"),
-                         "free_flow_speed_error_pct": err("free_flow_speed_kmh"),
-                         "jam_density_error_pct": err("jam_density_vpkm") if fd_true.get("jam_density_vpkm") else None,
-                         "estimated": {k: e.get(k) for k in keys}, "truth": {k: fd_true.get(k) for k in keys}}
+
+            def errors(name):
+                e, tr = fd_run["models"][name], fd_true.get(name, {})
+
+                def err(k):
+                    a, b = e.get(k), tr.get(k)
+                    return float(100.0 * abs(a - b) / b) if a is not None and b else None
+                return {"capacity_error_pct": err("capacity_vph"), "critical_density_error_pct": err("critical_density_vpkm"),
+                        "free_flow_speed_error_pct": err("free_flow_speed_kmh"), "jam_density_error_pct": err("jam_density_vpkm"),
+                        "estimated": {k: e.get(k) for k in keys}, "truth": {k: tr.get(k) for k in keys}}
+            out["fd"] = {"model": best, **errors(best), "per_model": {m: errors(m) for m in models}}
     return out
 
 
@@ -309,7 +312,8 @@ def render(res: dict) -> str:
         L.insert(2, f"    in congested windows (< {cg['max_speed_kmh']:.0f} km/h): recall {cg['recall']:.1f}% of {cg['truth_boxes']} boxes")
     if "fd" in res:
         f = res["fd"]
-        jam = "" if f.get("jam_density_error_pct") is None else f", jam density {f['jam_density_error_pct']:.1f}%"
-        L.append(f"  fd ({f['model']}): capacity error {f['capacity_error_pct']:.1f}%, critical density {f['critical_density_error_pct']:.1f}%, "
-                 f"free-flow speed {f['free_flow_speed_error_pct']:.1f}%{jam}")
+        for name, e in [(f["model"] + ", best", f)] + sorted(f.get("per_model", {}).items()):
+            jam = "" if e.get("jam_density_error_pct") is None else f", jam density {e['jam_density_error_pct']:.1f}%"
+            L.append(f"  fd ({name}): capacity error {e['capacity_error_pct']:.1f}%, critical density "
+                     f"{e['critical_density_error_pct']:.1f}%, free-flow speed {e['free_flow_speed_error_pct']:.1f}%{jam}")
     return "\n".join(L)

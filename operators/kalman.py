@@ -8,7 +8,8 @@ Call once per frame, even with no detections (STYLE.md, after SORT). Per frame:
 3. matched tracks are corrected with the detection's ground centre (``meas_sigma_m``);
 4. unmatched detections start tentative tracks; a track is confirmed after ``min_hits``
    detections; a tentative track that misses is dropped; a confirmed track that loses its
-   detections coasts on its prediction for at most ``max_coast_s`` seconds of log time (a car
+   detections coasts on its prediction for at most ``coast_per_hit_s`` per detection it had, and
+   never more than ``max_coast_s`` seconds of log time (a car
    under a tree keeps its id when it reappears) and is dropped after, or as soon as its
    prediction leaves the image.
 
@@ -35,7 +36,10 @@ class Config:
     ``chi2_gate``/``max_gate_m``: stage-2 gates; ``accel_sigma``: process noise, m/s^2 (raise: follows
     braking faster, noisier speed); ``meas_sigma_m``: detection centre noise, m; ``min_hits``:
     detections before a track is confirmed; ``max_coast_s``: longest coast through an occlusion;
-    ``init_speed_sigma``: prior speed uncertainty of a new track, m/s."""
+    ``coast_per_hit_s``: a track may coast for this much per detection it has had, up to
+    ``max_coast_s`` (a vehicle followed for a while coasts the full time under a tree; a flickering
+    false detection, confirmed on a few hits, does not linger); ``init_speed_sigma``: prior speed
+    uncertainty of a new track, m/s."""
 
     min_iou: float = 0.15
     chi2_gate: float = 16.0
@@ -44,6 +48,7 @@ class Config:
     meas_sigma_m: float = 0.35
     min_hits: int = 3
     max_coast_s: float = 2.5
+    coast_per_hit_s: float = 0.1
     init_speed_sigma: float = 15.0
 
     def build(self, state: "State | None") -> "Logic":
@@ -137,7 +142,8 @@ class Logic:
         c_ref = ctx.ground_to_ref(st.X[:, :2]) if len(st.id) else np.zeros((0, 2))
         c_fr = ctx.ref_to_frame(c_ref) if len(st.id) else np.zeros((0, 2))
         inside = (c_fr[:, 0] >= 0) & (c_fr[:, 0] < W) & (c_fr[:, 1] >= 0) & (c_fr[:, 1] < H)
-        keep = (measured | (st.confirmed & ((t - st.last_meas_ns) <= cfg.max_coast_s * 1e9))) & (inside | measured)
+        allowed_ns = np.minimum(cfg.max_coast_s, cfg.coast_per_hit_s * st.hits) * 1e9
+        keep = (measured | (st.confirmed & ((t - st.last_meas_ns) <= allowed_ns))) & (inside | measured)
         st.select(keep)
         measured = measured[keep]
         # new tentative tracks

@@ -103,6 +103,7 @@ def _photometric(rng, img: np.ndarray) -> np.ndarray:
 
 
 VIEWS_PER_SCENE = 8
+VERSION = 2  # of the generator: part of the training cache's name
 
 
 @lru_cache(maxsize=2)
@@ -118,7 +119,9 @@ def _scene(seed: int, group: int, size: int):
     half = size / 2 * gsd * 1.45 * 1.5  # covers the frame at any yaw and a shifted centre
     trees = tuple(Tree(float(rng.uniform(-half, half)), float(rng.choice([-1, 1]) * rng.uniform(0, sc.half_road_width_m + 15)),
                        float(rng.uniform(2.0, 6.0))) for _ in range(rng.poisson(3.0)))
-    gantries = (Gantry(float(rng.uniform(-half, half)), float(rng.choice([1.5, 5.0]))),) if rng.random() < 0.1 else ()
+    # gantries (steel trusses with sign panels, footbridges): frequent, their panels are the hardest negatives
+    gantries = (Gantry(float(rng.uniform(-half / 2, half / 2)), float(rng.choice([1.5, 5.0], p=[0.7, 0.3]))),) \
+        if rng.random() < 0.35 else ()
     sc = replace(sc, trees=trees, gantries=gantries)
     return sc, Scene(sc, int(rng.integers(0, 2**31)), half, half, gsd), gsd, half
 

@@ -112,7 +112,7 @@ def _synth_one(args):
 
 
 def synth_set(seed: int, n: int, cache: Path) -> list:
-    f = cache / f"synth-{seed}-{n}.npz"
+    f = cache / f"synth-v{synth.VERSION}-{seed}-{n}.npz"
     if f.exists():
         z = np.load(f)
         return [(z["images"][i], z[f"l{i}"]) for i in range(n)]
@@ -318,8 +318,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="train Harpy's vehicle detector and export it to ONNX")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--synth", type=int, default=6000, help="simulator images to render")
-    ap.add_argument("--steps", type=int, default=3000)
-    ap.add_argument("--batch", type=int, default=24)
+    ap.add_argument("--steps", type=int, default=5000)
+    ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--lr", type=float, default=3e-3)
     ap.add_argument("--real-frac", type=float, default=0.2, help="fraction of each batch from the CC BY road images")
     ap.add_argument("--threads", type=int, default=2)

@@ -80,3 +80,14 @@ def test_snapshot_resume_equals_uninterrupted(split_at):
     b = drive(Config(), frames, split_at=split_at)
     for x, y in zip(a, b):
         assert np.array_equal(x.id, y.id) and np.array_equal(x.x_m, y.x_m) and np.array_equal(x.measured, y.measured)
+
+
+def test_a_flickering_detection_does_not_linger_but_a_long_track_coasts_fully():
+    # a static false detection seen for 3 frames, then gone: confirmed, coasts 3 x 0.1 s, dropped
+    flicker = [dets_at(k * 0.1, [(0.0, 0.0)] if k < 3 else [], index=k) for k in range(20)]
+    tr = drive(Config(min_hits=3, coast_per_hit_s=0.1, max_coast_s=2.5), flicker)
+    alive = [len(t) for t in tr]
+    assert alive[2] == 1 and sum(alive) <= 1 + 3 and alive[-1] == 0
+    # a vehicle followed for 3 s, then hidden for 2 s: coasts through and keeps its id
+    tr = drive(Config(coast_per_hit_s=0.1, max_coast_s=2.5), straight(speed=10.0, n=60, hide=set(range(30, 50))))
+    assert all(t.id.tolist() == [1] for t in tr[3:])
