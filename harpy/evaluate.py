@@ -280,7 +280,7 @@ def evaluate(run_dir: Path, log: Path) -> dict:
             tf_ = tw.filter(pl.col("density_vpkm") > 0)
             models = tuple(m for m in fd_run["models"] if "capacity_vph" in fd_run["models"][m])
             fd_true = fit(tf_["density_vpkm"].to_numpy(), tf_["speed_kmh"].to_numpy(), models=models,
-                          cfg=FitConfig(n_boot=0))["models"]
+                          cfg=FitConfig(n_boot=0, max_jam_vpkm=fd_run.get("max_jam_vpkm", 2000.0)))["models"]
             keys = ("capacity_vph", "critical_density_vpkm", "free_flow_speed_kmh", "jam_density_vpkm")
 
             def errors(name):
@@ -291,7 +291,8 @@ def evaluate(run_dir: Path, log: Path) -> dict:
                     return float(100.0 * abs(a - b) / b) if a is not None and b else None
                 return {"capacity_error_pct": err("capacity_vph"), "critical_density_error_pct": err("critical_density_vpkm"),
                         "free_flow_speed_error_pct": err("free_flow_speed_kmh"), "jam_density_error_pct": err("jam_density_vpkm"),
-                        "estimated": {k: e.get(k) for k in keys}, "truth": {k: tr.get(k) for k in keys}}
+                        "estimated": {k: e.get(k) for k in keys}, "truth": {k: tr.get(k) for k in keys},
+                        "at_bounds": e.get("at_bounds", []), "truth_at_bounds": tr.get("at_bounds", [])}
             out["fd"] = {"model": best, **errors(best), "per_model": {m: errors(m) for m in models}}
     return out
 
@@ -314,6 +315,8 @@ def render(res: dict) -> str:
         f = res["fd"]
         for name, e in [(f["model"] + ", best", f)] + sorted(f.get("per_model", {}).items()):
             jam = "" if e.get("jam_density_error_pct") is None else f", jam density {e['jam_density_error_pct']:.1f}%"
+            if e.get("at_bounds") or e.get("truth_at_bounds"):
+                jam += f" (on a bound: {', '.join(sorted(set(e.get('at_bounds', []) + e.get('truth_at_bounds', []))))})"
             L.append(f"  fd ({name}): capacity error {e['capacity_error_pct']:.1f}%, critical density "
                      f"{e['critical_density_error_pct']:.1f}%, free-flow speed {e['free_flow_speed_error_pct']:.1f}%{jam}")
     return "\n".join(L)

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -86,23 +86,25 @@ def bin_weights(k: np.ndarray, bin_width: float) -> np.ndarray:
     return w / w.mean()
 
 
-def _start(model: str, k: np.ndarray, v: np.ndarray):
+def _start(model: str, k: np.ndarray, v: np.ndarray, max_jam: float = 2000.0):
     vf0 = float(np.percentile(v, 95))
     kmax = float(k.max())
     kj0 = max(kmax * 1.2, 10.0)
     kc0 = max(float(np.percentile(k, 50)), kmax / 4, 1.0)
-    lo_kj = max(kmax * 0.5, 1.0)
+    hi_kj = max(max_jam, kmax * 1.01)
+    lo_kj = min(max(kmax * 0.5, 1.0), hi_kj * 0.99)
+    hi_kc = min(1000.0, hi_kj)
     if model == "greenshields":
-        return [vf0, kj0], ([5, lo_kj], [250, 2000])
+        return [vf0, kj0], ([5, lo_kj], [250, hi_kj])
     if model == "triangular":
-        return [vf0, 20.0, kj0], ([5, 1, lo_kj], [250, 100, 2000])
+        return [vf0, 20.0, kj0], ([5, 1, lo_kj], [250, 100, hi_kj])
     if model == "underwood":
-        return [vf0, kc0], ([5, 0.5], [250, 1000])
-    return [vf0, kc0, 2.0], ([5, 0.5, 0.3], [250, 1000, 30])
+        return [vf0, kc0], ([5, 0.5], [250, hi_kc])
+    return [vf0, kc0, 2.0], ([5, 0.5, 0.3], [250, hi_kc, 30])
 
 
-def _fit_once(model: str, k, v, w):
-    x0, (lo, hi) = _start(model, k, v)
+def _fit_once(model: str, k, v, w, max_jam: float = 2000.0):
+    x0, (lo, hi) = _start(model, k, v, max_jam)
     x0 = np.clip(x0, np.array(lo) + 1e-6, np.array(hi) - 1e-6)
     sw = np.sqrt(w)
     res = least_squares(lambda p: sw * (_speed(model, p, k) - v), x0, bounds=(lo, hi), method="trf",
@@ -110,15 +112,24 @@ def _fit_once(model: str, k, v, w):
     return res.x, bool(res.success), float(np.sqrt(np.mean(res.fun ** 2)))
 
 
+def at_bounds(model: str, k, v, p, max_jam: float) -> list[str]:
+    """Parameters that ended on a bound (the data do not fix them: say so rather than trust them)."""
+    _, (lo, hi) = _start(model, k, v, max_jam)
+    return [n for n, x, a, b in zip(PARAMS[model], p, lo, hi) if abs(x - a) <= 1e-3 * abs(a) + 1e-6 or abs(x - b) <= 1e-3 * abs(b)]
+
+
 @dataclass(frozen=True)
 class FitConfig:
     """``bin_vpkm``: density bin of the weighting; ``weighted``: Qu et al. weights or plain least squares;
-    ``n_boot``: bootstrap resamples; ``seed``: their generator's seed."""
+    ``n_boot``: bootstrap resamples; ``seed``: their generator's seed; ``max_jam_vpkm``: the highest
+    jam (and critical) density allowed, veh/km (default 2000; a run's windows set 250 per lane, as
+    tight as vehicles 3.5 m long with 0.5 m gaps)."""
 
     bin_vpkm: float = 2.0
     weighted: bool = True
     n_boot: int = 100
     seed: int = 0
+    max_jam_vpkm: float = 2000.0
 
 
 def fit(density: np.ndarray, speed: np.ndarray, models=MODELS, cfg: FitConfig = FitConfig()) -> dict:
@@ -135,12 +146,12 @@ def fit(density: np.ndarray, speed: np.ndarray, models=MODELS, cfg: FitConfig = 
     out = {"observations": int(len(k)), "density_range_vpkm": [float(k.min()), float(k.max())],
            "weighted": cfg.weighted, "bin_vpkm": cfg.bin_vpkm, "models": {}}
     for model in models:
-        p, success, rmse = _fit_once(model, k, v, w)
+        p, success, rmse = _fit_once(model, k, v, w, cfg.max_jam_vpkm)
         d = derived(model, p)
         samples = {name: [] for name in d}
         for idx in boots:
             wb = bin_weights(k[idx], cfg.bin_vpkm) if cfg.weighted else np.ones(len(idx))
-            pb, _, _ = _fit_once(model, k[idx], v[idx], wb)
+            pb, _, _ = _fit_once(model, k[idx], v[idx], wb, cfg.max_jam_vpkm)
             for name, val in derived(model, pb).items():
                 samples[name].append(val)
         unc = {}
@@ -151,6 +162,7 @@ def fit(density: np.ndarray, speed: np.ndarray, models=MODELS, cfg: FitConfig = 
             a = np.array(vals, float)
             unc[name] = {"std": float(a.std(ddof=1)), "ci95": [float(np.percentile(a, 2.5)), float(np.percentile(a, 97.5))]}
         out["models"][model] = {"params": dict(zip(PARAMS[model], map(float, p))), "converged": success,
+                                "at_bounds": at_bounds(model, k, v, p, cfg.max_jam_vpkm),
                                 "rmse_speed_kmh": rmse, **{n: (None if x is None else float(x)) for n, x in d.items()},
                                 "uncertainty": unc}
     out["best"] = min(out["models"], key=lambda m: out["models"][m]["rmse_speed_kmh"])
@@ -162,13 +174,24 @@ def curve(model: str, params: dict, k: np.ndarray) -> np.ndarray:
     return _speed(model, np.array([params[n] for n in PARAMS[model]]), np.asarray(k, float))
 
 
+JAM_PER_LANE_VPKM = 250.0
+
+
 def fit_windows(windows: pl.DataFrame, cfg: FitConfig = FitConfig()) -> dict:
-    """Fit per direction and for both directions pooled, on the all-lane rows (lane 0) of a windows table."""
+    """Fit per direction and for both directions pooled, on the all-lane rows (lane 0) of a windows table.
+
+    Where the run knows the lanes (rows with lane > 0), jam density is bounded by
+    ``JAM_PER_LANE_VPKM`` per lane of the direction with the most lanes."""
     w = windows.filter((pl.col("lane") == 0) & (pl.col("density_vpkm") > 0))
+    laned = windows.filter(pl.col("lane") > 0)
+    lanes = laned.group_by("direction").agg(pl.col("lane").n_unique())["lane"].max() if len(laned) else None
+    if lanes:
+        cfg = replace(cfg, max_jam_vpkm=JAM_PER_LANE_VPKM * int(lanes))
     out = {}
     for key, sub in (("all", w), ("+1", w.filter(pl.col("direction") == 1)), ("-1", w.filter(pl.col("direction") == -1))):
         try:
             out[key] = fit(sub["density_vpkm"].to_numpy(), sub["speed_kmh"].to_numpy(), cfg=cfg)
+            out[key]["max_jam_vpkm"] = cfg.max_jam_vpkm
         except BadInput as e:
             out[key] = {"error": str(e)}
     return out
