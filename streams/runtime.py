@@ -121,6 +121,7 @@ class Runtime:
         self.unknown: dict[str, str] = {}
         self._decoders: dict[str, VideoDecoder] = {}
         self.source = ""
+        self._frame_size: dict[str, tuple[int, int]] = {}
 
     # -- the chain -----------------------------------------------------------------------------
     def _push(self, item, i: int = 0) -> None:
@@ -178,6 +179,11 @@ class Runtime:
                 raise BadInput(f"{self.source}: {m.topic}: undecodable {pkt.fmt} image at log time {fmt_time(m.log_time)}")
             decoded = [(m.log_time, img)]
         out = []
+        for t, img in decoded:
+            size = self._frame_size.setdefault(m.topic, img.shape[:2])
+            if img.shape[:2] != size:  # registration, detection and the GSD all assume one frame size
+                raise BadInput(f"{self.source}: {m.topic}: frame of {img.shape[1]}x{img.shape[0]} px at log time "
+                               f"{fmt_time(t)}; the log's first frame is {size[1]}x{size[0]} px")
         if deliver:
             for t, img in decoded:
                 out.append(Frame(t_ns=t, index=self.frames, image=img, topic=m.topic))

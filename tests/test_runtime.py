@@ -183,3 +183,22 @@ def test_still_images_become_frames(tmp_path):
     collect(p, [Step("f", (Frame,), fn=lambda fr: (got.append(fr), [])[1])])
     assert [f.t_ns for f in got] == [1000, 1001, 1002] and [f.index for f in got] == [0, 1, 2]
     assert all(np.array_equal(f.image, i) for f, i in zip(got, imgs))
+
+
+def test_a_frame_of_another_size_is_a_clear_error(tmp_path):
+    import cv2
+
+    from schemas.foxglove import ImagePacket
+    from streams.errors import BadInput
+
+    p = tmp_path / "sizes.mcap"
+    with LogWriter(p) as w:
+        w.add_protobuf_channel(topics.IMAGE, topics.SCHEMA_IMAGE)
+        for k, shape in enumerate([(40, 60, 3), (40, 60, 3), (48, 64, 3)]):
+            ok, png = cv2.imencode(".png", np.zeros(shape, np.uint8))
+            w.write(topics.IMAGE, 1_000_000_000 * (k + 1), ImagePacket(t_ns=1_000_000_000 * (k + 1), data=png.tobytes(),
+                                                                      fmt="png").encode())
+    got = []
+    with pytest.raises(BadInput, match=r"sizes.mcap: /camera/image: frame of 64x48 px at log time .*first frame is 60x40"):
+        collect(p, [Step("f", (Frame,), fn=lambda fr: (got.append(fr), [])[1])])
+    assert len(got) == 2  # what came before is kept
