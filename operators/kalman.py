@@ -9,8 +9,7 @@ Call once per frame, even with no detections (STYLE.md, after SORT). Per frame:
 4. unmatched detections start tentative tracks; a track is confirmed after ``min_hits``
    detections; a tentative track that misses is dropped; a confirmed track that loses its
    detections coasts on its prediction for at most ``coast_per_hit_s`` per detection it had, and
-   never more than ``max_coast_s`` seconds of log time (``max_coast_slow_s`` for a slow one, while
-   it has moved less than ``max_coast_m``) (a car
+   never more than ``max_coast_s`` seconds of log time (a car
    under a tree keeps its id when it reappears) and is dropped after, or as soon as its
    prediction leaves the image.
 
@@ -39,10 +38,8 @@ class Config:
     detections before a track is confirmed; ``max_coast_s``: longest coast through an occlusion;
     ``coast_per_hit_s``: a track may coast for this much per detection it has had, up to
     ``max_coast_s`` (a vehicle followed for a while coasts the full time under a tree; a flickering
-    false detection, confirmed on a few hits, does not linger); ``max_coast_m``/``max_coast_slow_s``:
-    a slow track may coast for as long as it takes to move ``max_coast_m`` on its prediction, up to
-    ``max_coast_slow_s`` (a vehicle stopped in a jam under a footbridge keeps its id);
-    ``init_speed_sigma``: prior speed uncertainty of a new track, m/s."""
+    false detection, confirmed on a few hits, does not linger); ``init_speed_sigma``: prior speed
+    uncertainty of a new track, m/s."""
 
     min_iou: float = 0.15
     chi2_gate: float = 16.0
@@ -52,8 +49,6 @@ class Config:
     min_hits: int = 3
     max_coast_s: float = 2.5
     coast_per_hit_s: float = 0.1
-    max_coast_m: float = 25.0
-    max_coast_slow_s: float = 8.0
     init_speed_sigma: float = 15.0
 
     def build(self, state: "State | None") -> "Logic":
@@ -147,9 +142,7 @@ class Logic:
         c_ref = ctx.ground_to_ref(st.X[:, :2]) if len(st.id) else np.zeros((0, 2))
         c_fr = ctx.ref_to_frame(c_ref) if len(st.id) else np.zeros((0, 2))
         inside = (c_fr[:, 0] >= 0) & (c_fr[:, 0] < W) & (c_fr[:, 1] >= 0) & (c_fr[:, 1] < H)
-        speed = np.hypot(st.X[:, 2], st.X[:, 3])
-        by_speed = np.clip(cfg.max_coast_m / np.maximum(speed, 1e-3), cfg.max_coast_s, max(cfg.max_coast_s, cfg.max_coast_slow_s))
-        allowed_ns = np.minimum(by_speed, cfg.coast_per_hit_s * st.hits) * 1e9
+        allowed_ns = np.minimum(cfg.max_coast_s, cfg.coast_per_hit_s * st.hits) * 1e9
         keep = (measured | (st.confirmed & ((t - st.last_meas_ns) <= allowed_ns))) & (inside | measured)
         st.select(keep)
         measured = measured[keep]

@@ -91,12 +91,3 @@ def test_a_flickering_detection_does_not_linger_but_a_long_track_coasts_fully():
     # a vehicle followed for 3 s, then hidden for 2 s: coasts through and keeps its id
     tr = drive(Config(coast_per_hit_s=0.1, max_coast_s=2.5), straight(speed=10.0, n=60, hide=set(range(30, 50))))
     assert all(t.id.tolist() == [1] for t in tr[3:])
-
-
-def test_a_slow_vehicle_coasts_longer_than_a_fast_one():
-    # 1 m/s in a jam, followed for 6 s, then 5 s under a footbridge: same id after
-    tr = drive(Config(), straight(speed=1.0, n=110, hide=set(range(60, 100))))
-    assert all(t.id.tolist() == [1] for t in tr[3:] if len(t)) and tr[-1].id.tolist() == [1]
-    # 10 m/s (25 m in 2.5 s), hidden for 4 s: beyond max_coast_s, a new id once it is back in view
-    tr = drive(Config(max_coast_s=2.5), straight(speed=10.0, n=75, x0=-45.0, hide=set(range(20, 60))))
-    assert tr[-1].id.tolist() == [2]
