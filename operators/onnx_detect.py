@@ -58,18 +58,41 @@ def nms(boxes: np.ndarray, scores: np.ndarray, iou: float) -> np.ndarray:
     return np.array(keep, np.int64)
 
 
+def contained(boxes: np.ndarray, ratio: float) -> np.ndarray:
+    """Mask of boxes that are a part of a longer vehicle's box: at least ``ratio`` of their area inside
+    a box over 1.5 times larger that is elongated (2:1 or more) and whose long axis they sit on (the
+    rear of a truck found twice). Boxes on a diagonal road, with no long axis, are never dropped."""
+    n = len(boxes)
+    if n < 2:
+        return np.zeros(n, bool)
+    x0, y0, x1, y1 = boxes.T
+    w, h = np.maximum(x1 - x0, 1e-9), np.maximum(y1 - y0, 1e-9)
+    area = w * h
+    iw = np.clip(np.minimum(x1[:, None], x1[None]) - np.maximum(x0[:, None], x0[None]), 0, None)
+    ih = np.clip(np.minimum(y1[:, None], y1[None]) - np.maximum(y0[:, None], y0[None]), 0, None)
+    inside = iw * ih / area[:, None] >= ratio                       # [i, j]: i inside j
+    bigger = area[None, :] > 1.5 * area[:, None]
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    horiz = (w >= 2 * h)[None, :] & (np.abs(cy[:, None] - cy[None, :]) <= 0.25 * h[None, :])
+    vert = (h >= 2 * w)[None, :] & (np.abs(cx[:, None] - cx[None, :]) <= 0.25 * w[None, :])
+    return (inside & bigger & (horiz | vert)).any(1)
+
+
 @dataclass(frozen=True)
 class OnnxConfig:
     """``model``: path of the .onnx file; ``score_threshold``: lowest score kept (raise: fewer false
     boxes, more misses; default: the model's own ``score_threshold`` metadata, else 0.3); ``nms_iou``: overlap above which the weaker box goes; ``tile_px``: tile size
     for sliced inference (0: the whole frame at once); ``tile_overlap``: fraction shared by
-    neighbouring tiles; ``threads``: ONNX Runtime intra-op threads (fixed for reproducibility)."""
+    neighbouring tiles; ``contained``: a box with this fraction of its area on the long axis of
+    a much larger one is dropped (0: never; see :func:`contained`); ``threads``: ONNX Runtime
+    intra-op threads (fixed for reproducibility)."""
 
     model: str
     score_threshold: float | None = None
     nms_iou: float = 0.5
     tile_px: int = 0
     tile_overlap: float = 0.2
+    contained: float = 0.8
     threads: int = 2
 
     def build(self, state=None) -> "OnnxDetector":
@@ -232,6 +255,14 @@ class OnnxDetector:
         return boxes, scores, harpy_cls
 
     def detect(self, img: np.ndarray, scale: float = 1.0):
+        """(boxes, scores, classes) of one BGR image: whole or tiled, parts of longer vehicles dropped."""
+        boxes, scores, cls = self._detect(img, scale)
+        if self.cfg.contained > 0 and len(boxes) > 1:
+            keep = ~contained(boxes, self.cfg.contained)
+            boxes, scores, cls = boxes[keep], scores[keep], cls[keep]
+        return boxes, scores, cls
+
+    def _detect(self, img: np.ndarray, scale: float = 1.0):
         """Whole frame, or overlapping tiles (``tile_px`` frame pixels) merged across their borders."""
         cfg = self.cfg
         h, w = img.shape[:2]

@@ -140,3 +140,15 @@ def test_free_size_model_sees_frames_at_its_working_ground_resolution(tmp_path):
     assert len(OnnxConfig(str(p), score_threshold=0.05).build().on_item(_gf(img, 0.1))[1].xyxy) == 3
     # no usable ground resolution: the frame as it is
     assert np.allclose(det.on_item(_gf(img, float("nan")))[1].xyxy[0], [10, 10, 30, 20])
+
+
+def test_the_rear_of_a_truck_found_twice_is_dropped_but_not_a_car_beside_it():
+    from operators.onnx_detect import contained
+
+    truck = [100, 50, 180, 62]           # 80 x 12 px, along x
+    rear = [101, 51, 125, 61]            # inside it, on its long axis
+    car_beside = [120, 60, 142, 70]      # overlaps its edge only
+    square = [300, 300, 340, 340]        # a box with no long axis
+    inside_square = [305, 305, 315, 315]
+    m = contained(np.array([truck, rear, car_beside, square, inside_square], float), 0.8)
+    assert m.tolist() == [False, True, False, False, False]
