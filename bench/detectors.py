@@ -1,6 +1,12 @@
 """``make detectors``: our CNN and the motion detector side by side, on every simulator scenario and
 on the real nadir images of ``../shared/data/aerial-cars`` (class 0, cars).
 
+Columns: the paper's IoU % and mAP % at IoU 15/25/50/75; Rcong: recall in congested windows;
+IDF1, MOTA; spd%: speed accuracy; cnt%: count error; k%, q%: window density and flow errors;
+cap%, kc%: capacity and critical density errors of the best FD model; Greenshields kc%, kj%:
+the congested branch (critical and jam density) of the one model with a jam density that is
+not on a bound.
+
 Per scenario (150 s at 960x540, 10 fps, seed 21, the logs of ``make scenarios``): the paper's table
 (IoU % and mAP % at IoU 15, 25, 50, 75 %), recall in congested windows, and the end-to-end
 ``harpy eval`` figures of a run with each detector. Then the real images: the CNN only (the motion
@@ -29,7 +35,7 @@ def main() -> int:
     th = [str(int(t * 100)) for t in THRESHOLDS]
     head = " ".join(f"IoU{t:>3}" for t in th) + " " + " ".join(f"mAP{t:>3}" for t in th)
     print(f"{'scenario':<14} {'detector':<7} {head} | {'Rcong':>5} | {'IDF1':>5} {'MOTA':>5} | {'spd%':>5} {'cnt%':>5} "
-          f"{'k%':>5} {'q%':>5} | {'cap%':>5} {'kc%':>5} {'kj%':>5}")
+          f"{'k%':>5} {'q%':>5} | {'cap%':>5} {'kc%':>5} | Greenshields {'kc%':>5} {'kj%':>5}")
     for name in names:
         log = scenario_log(name)
         for det in ("motion", "harpy"):
@@ -38,10 +44,12 @@ def main() -> int:
             r = evaluate(out, log)
             d, t, v, c, w, f = r["detection"], r["tracking"], r["speed"], r["counts"], r["windows"], r.get("fd", {})
             table = " ".join(f"{d['iou_pct'][k]:6.1f}" for k in th) + " " + " ".join(f"{d['map_pct'][k]:6.1f}" for k in th)
+            gs = f.get("per_model", {}).get("greenshields", {})
             print(f"{name:<14} {det:<7} {table} | {_g(d['congested']['recall']):5.1f} | {t['idf1']:5.1f} {t['mota']:5.1f} | "
                   f"{_g(v['accuracy_pct']):5.1f} {c['error_pct']:5.1f} {_g(w['density_mape_pct']):5.1f} "
                   f"{_g(w['flow_mape_pct']):5.1f} | {_g(f.get('capacity_error_pct')):5.1f} "
-                  f"{_g(f.get('critical_density_error_pct')):5.1f} {_g(f.get('jam_density_error_pct')):5.1f}", flush=True)
+                  f"{_g(f.get('critical_density_error_pct')):5.1f} |              {_g(gs.get('critical_density_error_pct')):5.1f} "
+                  f"{_g(gs.get('jam_density_error_pct')):5.1f}", flush=True)
     if not AERIAL.exists():
         print(f"real images: skipped, {AERIAL} is absent")
         return 0

@@ -17,7 +17,10 @@ observations (``n_boot`` resamples, fixed seed), giving each parameter's standar
 Reported for each model: free-flow speed (km/h), critical density (veh/km), capacity (veh/h),
 jam density (veh/km; None where the model has none) and backward wave speed (km/h, the slope of
 the congested branch at jam density; None likewise), and the weighted RMSE of speed; the best
-model is the one with the lowest weighted RMSE.
+model is the one with the lowest weighted RMSE among those with no parameter on a bound (a
+parameter on a bound is one the data do not fix: a triangular diagram whose jam density runs to
+its limit because the windows never reach a standing queue); if every model has one, the lowest
+RMSE of all.
 """
 
 from __future__ import annotations
@@ -165,7 +168,9 @@ def fit(density: np.ndarray, speed: np.ndarray, models=MODELS, cfg: FitConfig = 
                                 "at_bounds": at_bounds(model, k, v, p, cfg.max_jam_vpkm),
                                 "rmse_speed_kmh": rmse, **{n: (None if x is None else float(x)) for n, x in d.items()},
                                 "uncertainty": unc}
-    out["best"] = min(out["models"], key=lambda m: out["models"][m]["rmse_speed_kmh"])
+    # the best model: lowest weighted RMSE among those the data identify (no parameter on a bound)
+    identified = [m for m in out["models"] if not out["models"][m]["at_bounds"]] or list(out["models"])
+    out["best"] = min(identified, key=lambda m: out["models"][m]["rmse_speed_kmh"])
     return out
 
 
