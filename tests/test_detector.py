@@ -96,8 +96,13 @@ def test_training_runs_and_exports_a_model_the_detector_reads(tmp_path):
     pytest.importorskip("torch", reason="training needs the optional 'train' extra (torch); make model installs it")
     from harpy.detector import train
 
-    out = tmp_path / "tiny.onnx"
-    assert train.main(["--synth", "16", "--steps", "2", "--batch", "4", "--cache", str(tmp_path), "-o", str(out)]) == 0
+    out, again = tmp_path / "tiny.onnx", tmp_path / "again" / "tiny.onnx"
+    for o in (out, again):  # the same seed twice: the same weights
+        assert train.main(["--synth", "16", "--steps", "3", "--batch", "4", "--cache", str(tmp_path), "-o", str(o)]) == 0
+    import torch
+
+    a, b = torch.load(out.with_suffix(".pt")), torch.load(again.with_suffix(".pt"))
+    assert all(torch.equal(a[k], b[k]) for k in a)
     det = OnnxConfig(str(out)).build()
     assert det.dynamic and det.layout == "end2end" and det.class_map.tolist() == [0, 1, 2, 3]
     boxes, scores, cls = det.detect(np.zeros((256, 320, 3), np.uint8))
