@@ -172,7 +172,7 @@ class Logic:
             if i1 > i0:
                 (t0, x0, y0), (t1, x1, y1) = h[i0], h[i1]
                 span = (t1 - t0) / 1e9
-                dist = float(np.hypot(x1 - x0, y1 - y0))
+                dist = math.hypot(x1 - x0, y1 - y0)
                 if span >= cfg.min_span_s:
                     best = dist / span * 3.6
                     if dist >= cfg.min_travel_m:

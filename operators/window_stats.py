@@ -176,9 +176,13 @@ class EdieLogic:
         Ln = np.concatenate([np.zeros_like(ll), ll[with_lane]]); C = np.concatenate([cc, cc[with_lane]])
         dist = np.concatenate([dist, dist[with_lane]]); dt = np.concatenate([dt, dt[with_lane]])
         V = np.concatenate([vid_s, vid_s[with_lane]])
-        keys = np.stack([W, D, Ln, C], 1)
-        uk, inv = np.unique(keys, axis=0, return_inverse=True)
-        inv = inv.ravel()
+        if Ln.max() < 64 and C.max() < 4096:  # one int64 per (window, direction, lane, cell), ordered as the tuples
+            code = ((W * 4 + (D + 1)) * 64 + Ln) * 4096 + C
+            ucode, inv = np.unique(code, return_inverse=True)
+            uk = np.stack([ucode // (4096 * 64 * 4), (ucode // (4096 * 64)) % 4 - 1, (ucode // 4096) % 64, ucode % 4096], 1)
+        else:
+            uk, inv = np.unique(np.stack([W, D, Ln, C], 1), axis=0, return_inverse=True)
+            inv = inv.ravel()
         sd = np.bincount(inv, weights=dist, minlength=len(uk))
         st_ = np.bincount(inv, weights=dt, minlength=len(uk))
         order = np.argsort(inv, kind="stable")
