@@ -59,11 +59,10 @@ def main() -> int:
     cfg = detector_config("harpy")
     det = cfg.build()
     for label, fs in (("aerial-cars valid+test", [f for f in folders if f.name != "train"]), ("aerial-cars all", folders)):
-        for scale in (1.0,):
-            r = evaluate_images(fs, det, scale)
-            table = " ".join(f"{r['iou_pct'][k]:6.1f}" for k in th) + " " + " ".join(f"{r['map_pct'][k]:6.1f}" for k in th)
-            print(f"{label:<22} harpy {table} | P {r['precision']:.1f} R {r['recall']:.1f} AP50 {r['ap50']:.1f} "
-                  f"({r['images']} images, {r['truth_boxes']} cars, {r['ms_per_image']:.1f} ms/image)", flush=True)
+        r = evaluate_images(fs, det)
+        table = " ".join(f"{r['iou_pct'][k]:6.1f}" for k in th) + " " + " ".join(f"{r['map_pct'][k]:6.1f}" for k in th)
+        print(f"{label:<22} harpy {table} | P {r['precision']:.1f} R {r['recall']:.1f} AP50 {r['ap50']:.1f} "
+              f"({r['images']} images, {r['truth_boxes']} cars, {r['ms_per_image']:.1f} ms/image)", flush=True)
     return 0
 
 

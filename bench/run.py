@@ -127,27 +127,22 @@ def tracking_only(n_vehicles: int = 100, n_frames: int = 600) -> float:
     return total / n_frames * 1000
 
 
-def detector_speed(n_frames: int = 60) -> list[tuple[str, float, int]]:
-    """(variant, ms per 1080p frame, boxes per frame) of our CNN: the whole frame at its working ground
-    resolution (the default), at the frame's own resolution, and sliced into overlapping tiles."""
-    from harpy.pipeline import DEFAULT_MODEL, RunConfig, preflight
+def detector_speed(seconds: float = 2.0) -> list[tuple[str, float, int]]:
+    """(variant, ms per 1080p frame, boxes per frame) of our CNN over the first ``seconds`` of the bench
+    log: the whole frame at its working ground resolution (the default), at the frame's own
+    resolution, and sliced into overlapping tiles."""
+    from harpy.pipeline import DEFAULT_MODEL
     from operators.onnx_detect import OnnxConfig
-    from streams.reader import LogReader
     from schemas import topics
-    from schemas.foxglove import VideoPacket
-    from streams.video import VideoDecoder
+    from schemas.messages import GeoFrame
+    from streams.runtime import Runtime, Step
 
-    reader = LogReader(LOG)
-    dec = None
+    # the frames with their ground resolution, as the pipeline's telemetry step gives them
+    reader, steps, _, _ = _timed_chain("telemetry")
     frames = []
-    for m in reader.messages(topics={topics.VIDEO}):
-        pkt = VideoPacket.decode(m.data)
-        dec = dec or VideoDecoder(pkt.fmt, m.topic, str(LOG))
-        frames.extend(img for _, img in dec.decode(pkt.data, pkt.t_ns))
-        if len(frames) >= n_frames:
-            break
-    pre = preflight(reader, None, RunConfig())
-    gsd = pre["altitude_m"] / pre["fx"]
+    steps.append(Step("collect", (GeoFrame,), fn=lambda gf: (frames.append(gf), [])[1]))
+    first_frame = next(iter(reader.messages(topics={topics.VIDEO}))).log_time
+    Runtime(steps, lambda item: None).run(reader, end_ns=first_frame + int(seconds * 1e9))
     out = []
     for name, cfg, native in (
             ("whole frame, resampled to 0.2 m/px", OnnxConfig(model=str(DEFAULT_MODEL)), False),
@@ -155,12 +150,12 @@ def detector_speed(n_frames: int = 60) -> list[tuple[str, float, int]]:
             ("sliced: 640 px tiles, 20% overlap, native", OnnxConfig(model=str(DEFAULT_MODEL), tile_px=640), True),
             ("sliced: 640 px tiles, 20% overlap, resampled", OnnxConfig(model=str(DEFAULT_MODEL), tile_px=640), False)):
         det = cfg.build()
-        scale = 1.0 if native else det.scale_for(gsd)
-        det.detect(frames[0], scale)  # warm-up
+        scale = (lambda gf: 1.0) if native else (lambda gf: det.scale_for(gf.ctx.gsd_m))
+        det.detect(frames[0].frame.image, scale(frames[0]))  # warm-up
         t = time.perf_counter()
         nb = 0
-        for f in frames:
-            nb += len(det.detect(f, scale)[0])
+        for gf in frames:
+            nb += len(det.detect(gf.frame.image, scale(gf))[0])
         out.append((name, (time.perf_counter() - t) / len(frames) * 1000, nb // len(frames)))
     return out
 

@@ -190,9 +190,10 @@ def _eval(a) -> int:
     if a.images:
         from harpy.detector import images
         from harpy.pipeline import detector_config
+        from operators.onnx_detect import OnnxConfig
 
         cfg = detector_config(a.detector)
-        if not hasattr(cfg, "model"):
+        if not isinstance(cfg, OnnxConfig):
             raise HarpyError("harpy eval --images: the motion detector needs a video, not stills; give harpy or MODEL.onnx")
         try:
             classes = tuple(int(c) for c in a.classes.split(","))

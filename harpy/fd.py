@@ -107,18 +107,16 @@ def _start(model: str, k: np.ndarray, v: np.ndarray, max_jam: float = 2000.0):
 
 
 def _fit_once(model: str, k, v, w, max_jam: float = 2000.0):
+    """(parameters, converged, weighted RMSE, names of the parameters that ended on a bound)."""
     x0, (lo, hi) = _start(model, k, v, max_jam)
     x0 = np.clip(x0, np.array(lo) + 1e-6, np.array(hi) - 1e-6)
     sw = np.sqrt(w)
     res = least_squares(lambda p: sw * (_speed(model, p, k) - v), x0, bounds=(lo, hi), method="trf",
                         x_scale="jac", max_nfev=2000)
-    return res.x, bool(res.success), float(np.sqrt(np.mean(res.fun ** 2)))
-
-
-def at_bounds(model: str, k, v, p, max_jam: float) -> list[str]:
-    """Parameters that ended on a bound (the data do not fix them: say so rather than trust them)."""
-    _, (lo, hi) = _start(model, k, v, max_jam)
-    return [n for n, x, a, b in zip(PARAMS[model], p, lo, hi) if abs(x - a) <= 1e-3 * abs(a) + 1e-6 or abs(x - b) <= 1e-3 * abs(b)]
+    # a parameter on a bound is one the data do not fix: say so rather than trust it
+    on_bound = [n for n, x, a, b in zip(PARAMS[model], res.x, lo, hi)
+                if abs(x - a) <= 1e-3 * abs(a) + 1e-6 or abs(x - b) <= 1e-3 * abs(b)]
+    return res.x, bool(res.success), float(np.sqrt(np.mean(res.fun ** 2))), on_bound
 
 
 @dataclass(frozen=True)
@@ -149,12 +147,12 @@ def fit(density: np.ndarray, speed: np.ndarray, models=MODELS, cfg: FitConfig = 
     out = {"observations": int(len(k)), "density_range_vpkm": [float(k.min()), float(k.max())],
            "weighted": cfg.weighted, "bin_vpkm": cfg.bin_vpkm, "models": {}}
     for model in models:
-        p, success, rmse = _fit_once(model, k, v, w, cfg.max_jam_vpkm)
+        p, success, rmse, on_bound = _fit_once(model, k, v, w, cfg.max_jam_vpkm)
         d = derived(model, p)
         samples = {name: [] for name in d}
         for idx in boots:
             wb = bin_weights(k[idx], cfg.bin_vpkm) if cfg.weighted else np.ones(len(idx))
-            pb, _, _ = _fit_once(model, k[idx], v[idx], wb, cfg.max_jam_vpkm)
+            pb = _fit_once(model, k[idx], v[idx], wb, cfg.max_jam_vpkm)[0]
             for name, val in derived(model, pb).items():
                 samples[name].append(val)
         unc = {}
@@ -165,7 +163,7 @@ def fit(density: np.ndarray, speed: np.ndarray, models=MODELS, cfg: FitConfig = 
             a = np.array(vals, float)
             unc[name] = {"std": float(a.std(ddof=1)), "ci95": [float(np.percentile(a, 2.5)), float(np.percentile(a, 97.5))]}
         out["models"][model] = {"params": dict(zip(PARAMS[model], map(float, p))), "converged": success,
-                                "at_bounds": at_bounds(model, k, v, p, cfg.max_jam_vpkm),
+                                "at_bounds": on_bound,
                                 "rmse_speed_kmh": rmse, **{n: (None if x is None else float(x)) for n, x in d.items()},
                                 "uncertainty": unc}
     # the best model: lowest weighted RMSE among those the data identify (no parameter on a bound)

@@ -99,7 +99,7 @@ def load_config(path: str | None, altitude_m: float | None = None, detector: str
         if not (np.isfinite(altitude_m) and altitude_m > 0):
             raise BadInput(f"--altitude must be a positive number of metres, got {altitude_m}")
         cfg = dataclasses.replace(cfg, telemetry=dataclasses.replace(cfg.telemetry, altitude_m=altitude_m))
-    if hasattr(cfg.detect, "model"):
+    if isinstance(cfg.detect, OnnxConfig):
         cfg.detect.build()  # a wrong model file is an error now, not after the first frames
     return cfg
 

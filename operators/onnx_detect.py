@@ -27,7 +27,6 @@ counts then, checked again for this level with our model at 1, 2 and 4 threads).
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -136,25 +135,34 @@ class OnnxDetector:
                                     else float(meta.get("score_threshold", 0.3)))
         except ValueError:
             raise BadInput(f"{p}: unreadable 'stride', 'gsd_m' or 'score_threshold' in the model's metadata") from None
-        out = self.sess.get_outputs()[0].shape
-        self.layout, self.n_classes = self._layout(p, out, meta)
-        self.class_map = self._class_map(p, meta)
-        self.sha256 = hashlib.sha256(p.read_bytes()).hexdigest()
+        names = self._names(p, meta)
+        self.layout, self.n_classes = self._layout(p, self.sess.get_outputs()[0].shape, meta, names)
+        self.class_map = self._class_map(names)
 
     @staticmethod
-    def _layout(p: Path, shape, meta) -> tuple[str, int]:
-        """Ultralytics exports carry ``names`` (the class count tells v8 from v5); YOLOX's carry none."""
+    def _names(p: Path, meta) -> list[str] | None:
+        """The class names of the model's ``names`` metadata (a list or an index -> name dict), if any."""
         import ast
 
+        if "names" not in meta:
+            return None
+        try:
+            names = ast.literal_eval(meta["names"])
+        except (ValueError, SyntaxError):
+            raise BadInput(f"{p}: unreadable 'names' in the model's metadata") from None
+        if isinstance(names, dict):
+            names = [names[k] for k in sorted(names)]
+        return [str(n) for n in names]
+
+    @staticmethod
+    def _layout(p: Path, shape, meta, names: list[str] | None) -> tuple[str, int]:
+        """Ultralytics exports carry ``names`` (the class count tells v8 from v5); YOLOX's carry none."""
         dims = [d if isinstance(d, int) else -1 for d in shape]
         if len(dims) != 3:
             raise BadInput(f"{p}: output shape {shape}: not a YOLO detection layout (expected 3 dimensions)")
         _, a, b = dims
-        if "names" in meta:
-            try:
-                n = len(ast.literal_eval(meta["names"]))
-            except (ValueError, SyntaxError):
-                raise BadInput(f"{p}: unreadable 'names' in the model's metadata") from None
+        if names is not None:
+            n = len(names)
             if b == 6 and str(meta.get("end2end", "")).lower() in ("true", "1"):
                 return "end2end", n  # NMS-free exports say so (a one-class YOLOv5 has 6 columns too)
             if a == 4 + n:
@@ -171,16 +179,11 @@ class OnnxDetector:
         raise BadInput(f"{p}: output shape {shape}: unknown detection layout (yolov5, yolov8, yolox or end2end)")
 
     @staticmethod
-    def _class_map(p: Path, meta) -> np.ndarray | None:
+    def _class_map(names: list[str] | None) -> np.ndarray | None:
         """Model class index -> harpy class, where the model names its classes after ours (car, van...)."""
-        import ast
-
-        if "names" not in meta:
+        if names is None:
             return None
-        names = ast.literal_eval(meta["names"])
-        if isinstance(names, dict):
-            names = [names[k] for k in sorted(names)]
-        names = [str(n).lower() for n in names]
+        names = [n.lower() for n in names]
         if len(names) < 80 and set(names) <= set(CLASSES):
             return np.array([CLASSES.index(n) for n in names], np.int8)
         return None

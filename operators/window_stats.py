@@ -176,26 +176,23 @@ class EdieLogic:
         Ln = np.concatenate([np.zeros_like(ll), ll[with_lane]]); C = np.concatenate([cc, cc[with_lane]])
         dist = np.concatenate([dist, dist[with_lane]]); dt = np.concatenate([dt, dt[with_lane]])
         V = np.concatenate([vid_s, vid_s[with_lane]])
-        if Ln.max() < 64 and C.max() < 4096:  # one int64 per (window, direction, lane, cell), ordered as the tuples
-            code = ((W * 4 + (D + 1)) * 64 + Ln) * 4096 + C
-            ucode, inv = np.unique(code, return_inverse=True)
-            uk = np.stack([ucode // (4096 * 64 * 4), (ucode // (4096 * 64)) % 4 - 1, (ucode // 4096) % 64, ucode % 4096], 1)
-        else:
-            uk, inv = np.unique(np.stack([W, D, Ln, C], 1), axis=0, return_inverse=True)
-            inv = inv.ravel()
-        sd = np.bincount(inv, weights=dist, minlength=len(uk))
-        st_ = np.bincount(inv, weights=dt, minlength=len(uk))
-        order = np.argsort(inv, kind="stable")
-        cuts = np.searchsorted(inv[order], np.arange(len(uk) + 1))
-        for j, key in enumerate(map(tuple, uk.tolist())):
+        # group by (window, direction, lane, cell): a stable sort keeps each group's pieces in input order
+        order = np.lexsort((C, Ln, D, W))
+        keys = np.stack([W, D, Ln, C], 1)[order]
+        starts = np.nonzero(np.r_[True, (keys[1:] != keys[:-1]).any(1)])[0]
+        ends = np.r_[starts[1:], len(order)]
+        sd = np.add.reduceat(dist[order], starts)
+        sdt = np.add.reduceat(dt[order], starts)
+        V = V[order]
+        for j, key in enumerate(map(tuple, keys[starts].tolist())):
             self.st.groups.add((key[1], key[2]))
             acc = self.st.sums.get(key)
             if acc is None:
                 acc = self.st.sums[key] = [0.0, 0.0]
                 self.st.ids[key] = set()
             acc[0] += float(sd[j])
-            acc[1] += float(st_[j])
-            self.st.ids[key].update(V[order[cuts[j]:cuts[j + 1]]].tolist())
+            acc[1] += float(sdt[j])
+            self.st.ids[key].update(V[starts[j]:ends[j]].tolist())
 
     def on_item(self, item: VehicleSamples) -> list:
         st, cfg = self.st, self.cfg

@@ -43,7 +43,7 @@ _SIZES = {  # class: (length range, width range, height range), m
 }
 
 
-def _vehicles(rng, sc, x_half: float) -> tuple[VehicleView, int]:
+def _vehicles(rng, sc, x_half: float) -> VehicleView:
     """Random traffic in every lane of ``sc`` over x in [-x_half, x_half] plus a few parked vehicles."""
     xs, ys, yaws, L, W, H, C = [], [], [], [], [], [], []
     mix = rng.dirichlet([8.0, 1.2, 1.2, 0.4])
@@ -70,10 +70,8 @@ def _vehicles(rng, sc, x_half: float) -> tuple[VehicleView, int]:
         side = rng.choice([-1, 1])
         add(rng.uniform(-x_half, x_half), side * (sc.half_road_width_m + rng.uniform(2, 12)), rng.uniform(0, 2 * np.pi),
             int(rng.choice(2, p=[0.8, 0.2])))
-    n = len(xs)
-    veh = VehicleView(np.array(xs), np.array(ys), np.array(yaws), np.array(L), np.array(W), np.array(H),
-                      np.array(C, np.int8), rng.integers(0, 2**31, n))
-    return veh, n
+    return VehicleView(np.array(xs), np.array(ys), np.array(yaws), np.array(L), np.array(W), np.array(H),
+                       np.array(C, np.int8), rng.integers(0, 2**31, len(xs)))
 
 
 def _photometric(rng, img: np.ndarray) -> np.ndarray:
@@ -135,7 +133,7 @@ def sample(seed: int, index: int, size: int = 320) -> dict:
     K = np.array([[f, 0, size / 2], [0, f, size / 2], [0, 0, 1.0]])
     palette = None if rng.random() < 0.5 else rng.uniform(10, 245, (10, 3))
     ren = Renderer(scene, K, size, size, int(rng.integers(0, 2**31)), sc.noise_sigma, palette=palette)
-    veh, _ = _vehicles(rng, sc, half)
+    veh = _vehicles(rng, sc, half)
     road_span = sc.half_road_width_m + 10
     pose = Pose(float(rng.uniform(-half / 3, half / 3)), float(rng.uniform(-road_span, road_span) * 0.6), z,
                 float(rng.uniform(0, 2 * np.pi)), float(rng.normal(0, 0.006)), float(rng.normal(0, 0.006)))

@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import glob
 import json
-import math
 import sys
 import time
 from multiprocessing import Pool
@@ -257,8 +256,6 @@ def fuse(net: Net) -> Net:
 
 
 def export(net: Net, path: Path, meta: dict) -> None:
-    import onnx
-
     net = fuse(net.eval())
     model = Exported(net).eval()
     x = torch.zeros(1, 3, 320, 320)
@@ -268,11 +265,22 @@ def export(net: Net, path: Path, meta: dict) -> None:
     warnings.filterwarnings("ignore", category=DeprecationWarning)  # the TorchScript exporter: no onnxscript needed
     torch.onnx.export(model, (x,), str(tmp), input_names=["images"], output_names=["detections"],
                       dynamic_axes={"images": {2: "height", 3: "width"}}, opset_version=17, dynamo=False)
-    m = onnx.load(str(tmp))
-    for k, v in meta.items():
+    tmp.replace(path)
+    set_metadata(path, meta)
+
+
+def set_metadata(path: Path, meta: dict) -> None:
+    """Write ``meta`` into the ONNX file's metadata (keys already there are replaced), atomically."""
+    import onnx
+
+    m = onnx.load(str(path))
+    kept = [(p.key, p.value) for p in m.metadata_props if p.key not in meta]
+    del m.metadata_props[:]
+    for k, v in kept + [(k, str(v)) for k, v in meta.items()]:
         p = m.metadata_props.add()
-        p.key, p.value = k, str(v)
+        p.key, p.value = k, v
     m.producer_name = "harpy"
+    tmp = path.with_suffix(".tmp.onnx")
     onnx.save(m, str(tmp))
     tmp.replace(path)
 
@@ -302,13 +310,10 @@ def calibrate(model_path: Path, seed: int, n: int = 64) -> dict:
 
 
 def finish(net: Net, out: Path, meta: dict, seed: int) -> None:
-    """Export, calibrate the score threshold on held-out renders, export again with it in the metadata."""
+    """Export, calibrate the score threshold on held-out renders and write it into the metadata."""
     export(net, out, meta)
     cal = calibrate(out, seed)
-    meta = dict(meta, score_threshold=cal["score_threshold"], heldout=json.dumps(cal, sort_keys=True))
-    net2 = Net()
-    net2.load_state_dict(torch.load(out.with_suffix(".pt")))
-    export(net2, out, meta)
+    set_metadata(out, {"score_threshold": cal["score_threshold"], "heldout": json.dumps(cal, sort_keys=True)})
     print(f"held-out renders ({cal['images']} images, {cal['vehicles']} vehicles): threshold {cal['score_threshold']}, "
           f"precision {cal['precision']:.1f}%, recall {cal['recall']:.1f}%, AP50 {cal['ap50']:.1f}%, "
           f"mean IoU {cal['mean_iou']:.1f}%")
@@ -346,7 +351,6 @@ def main(argv=None) -> int:
     opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=a.steps, pct_start=0.1)
     net.train()
-    log = []
     for step in range(a.steps):
         x, h, hw, bt, bw, ct = batch(rng, syn, real, a.batch, a.real_frac)
         ph, pb, pc = net(x)
@@ -359,7 +363,6 @@ def main(argv=None) -> int:
         opt.step()
         sched.step()
         if step % 50 == 0 or step == a.steps - 1:
-            log.append({"step": step, "heat": lh.item(), "box": lb.item(), "cls": lc.item()})
             print(f"step {step:5d}  heat {lh.item():.3f}  giou {lb.item():.3f}  cls {lc.item():.3f}  "
                   f"({time.time() - t0:.0f} s)", flush=True)
     out.parent.mkdir(parents=True, exist_ok=True)
