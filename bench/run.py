@@ -2,7 +2,7 @@
 
 Reference: decoding alone, measured in the same run; every stage is also given as a ratio to it.
 Peak memory is the peak resident set of a fresh process running the chain up to that stage.
-Also: tracking and statistics alone on synthetic detections with 100 vehicles in view.
+Also: tracking and statistics alone on synthetic detections with 100 vehicles in view, and their outputs.
 """
 
 from __future__ import annotations
@@ -93,10 +93,12 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def tracking_only(n_vehicles: int = 100, n_frames: int = 600) -> float:
-    """ms per frame of kalman + gsd_speed + window_stats with n_vehicles in view (synthetic detections)."""
+def tracking_only(n_vehicles: int = 100, n_frames: int = 600) -> tuple[float, float]:
+    """ms per frame of kalman + gsd_speed + window_stats with n_vehicles in view (synthetic
+    detections), and of the outputs of the same frames (rows, JSON, Foxglove annotations)."""
+    from harpy.outputs import TrackOutputs, detection_outputs
     from operators import gsd_speed, kalman, window_stats
-    from schemas.messages import Detections, FrameContext
+    from schemas.messages import Detections, FrameContext, Tracks
 
     rng = np.random.default_rng(0)
     lanes = np.repeat(np.arange(6), n_vehicles // 6 + 1)[:n_vehicles]
@@ -107,8 +109,9 @@ def tracking_only(n_vehicles: int = 100, n_frames: int = 600) -> float:
     k = kalman.Config().build(None)
     g = gsd_speed.Config().build(None)
     w = window_stats.Config(x_range_m=(-100.0, 100.0), cell_m=50.0).build(None)
+    o = TrackOutputs().build(None)
     A = np.array([[1.0, 0, 0], [0, 1.0, 0]])
-    total = 0.0
+    total = outputs = 0.0
     for f in range(n_frames):
         t = f / 30
         x = (x0 + v * t + 100) % 200 - 100
@@ -119,12 +122,21 @@ def tracking_only(n_vehicles: int = 100, n_frames: int = 600) -> float:
         box = np.concatenate([ref - half, ref + half], 1)
         det = Detections(ctx=ctx, xyxy=box, xyxy_ref=box, score=np.ones(n_vehicles), cls=np.zeros(n_vehicles))
         s = time.perf_counter()
+        done = []
         for item in k.on_item(det)[1:]:
             for out in g.on_item(item):
                 if hasattr(out, "info"):
                     w.on_item(out)
+                else:
+                    done.append(out)
         total += time.perf_counter() - s
-    return total / n_frames * 1000
+        s = time.perf_counter()
+        detection_outputs(det)
+        for tr in done:
+            assert isinstance(tr, Tracks)
+            o.on_item(tr)
+        outputs += time.perf_counter() - s
+    return total / n_frames * 1000, outputs / n_frames * 1000
 
 
 def detector_speed(seconds: float = 2.0) -> list[tuple[str, float, int]]:
@@ -187,8 +199,15 @@ def main() -> int:
     print(f"{'whole chain + decode':<22} {n / full['wall_s']:10.1f} {full['wall_s'] / n * 1000:9.2f} "
           f"{full['wall_s'] / n * 1000 / (1000 / dec_fps):9.2f} {full['peak_rss_mb']:12.0f}")
     print(f"{'chain without detect':<22} {1000 / no_det:10.1f} {no_det:9.2f} {no_det / (1000 / dec_fps):9.2f}")
-    ms = tracking_only()
-    print(f"tracking + statistics (kalman, gsd_speed, window_stats) with 100 vehicles in view: {ms:.2f} ms/frame")
+    outs = sum(full["step_s"][k] for k in ("detection_outputs", "track_outputs")) / n * 1000
+    ops = no_det - outs
+    print(f"{'  of it, operators':<22} {1000 / ops:10.1f} {ops:9.2f} {ops / (1000 / dec_fps):9.2f}   "
+          "(telemetry, stabilise, kalman, gsd_speed, window_stats)")
+    print(f"{'  of it, outputs':<22} {1000 / outs:10.1f} {outs:9.2f} {outs / (1000 / dec_fps):9.2f}   "
+          "(rows, JSON and Foxglove annotations)")
+    ms, out_ms = tracking_only()
+    print(f"with 100 vehicles in view: tracking + statistics (kalman, gsd_speed, window_stats) {ms:.2f} ms/frame, "
+          f"their outputs {out_ms:.2f} ms/frame")
     print(f"\n{'CNN detector (models/harpy-vehicles.onnx) on 1080p frames':<48} {'frames/s':>9} {'ms/frame':>9} {'boxes':>6}")
     for name, ms, nb in detector_speed():
         print(f"{name:<48} {1000 / ms:9.1f} {ms:9.2f} {nb:6d}")

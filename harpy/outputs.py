@@ -1,7 +1,8 @@
 """The last steps of ``harpy run``: typed messages become parquet rows and Foxglove channels.
 
 * ``/harpy/annotations`` — ``foxglove.ImageAnnotations`` stamped with the frame's timestamp:
-  each track's box (LINE_LOOP), its id and speed, and its trail over the last ``trail_s``.
+  each track's box (LINE_LOOP), its id and speed, and its trail over the last ``trail_s`` (a
+  point every ``trail_step_s``, and the box centre now); written by :mod:`harpy.annotations`.
 * ``/harpy/tracks`` and ``/harpy/detections`` — JSON per frame, for plotting beside the video.
 * tables ``detections``, ``tracks`` and ``vehicles`` (one row per track, emitted when the track
   ends, so memory follows the vehicles in view).
@@ -10,18 +11,16 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from foxglove_schemas_protobuf.Color_pb2 import Color
-from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
-from foxglove_schemas_protobuf.Point2_pb2 import Point2
-from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
-from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
 
 from operators.gsd_speed import dir_class
 from schemas import foxglove, topics
 from schemas.messages import Detections, McapOut, TableRows, Tracks
+
+from . import annotations
 
 ANNOTATIONS = "/harpy/annotations"
 TRACKS = "/harpy/tracks"
@@ -30,15 +29,11 @@ DETECTIONS = "/harpy/detections"
 _JSON_SCHEMA = json.dumps({"type": "object", "description": "struct of arrays, one entry per object"}).encode()
 
 
-def _stamp(msg, t_ns: int) -> None:
-    msg.timestamp.seconds = t_ns // 1_000_000_000
-    msg.timestamp.nanos = t_ns % 1_000_000_000
-
-
-def _colour(track_id: int) -> Color:
+def _colour(track_id: int) -> bytes:
+    """The track's colour (a ``foxglove.Color`` body): from its id, the same in every run."""
     rng = np.random.default_rng(track_id)
     r, g, b = rng.uniform(0.3, 1.0, 3)
-    return Color(r=float(r), g=float(g), b=float(b), a=1.0)
+    return annotations.colour(float(r), float(g), float(b), 1.0)
 
 
 def detection_outputs(det: Detections) -> list:
@@ -60,6 +55,7 @@ class TrackOutputs:
     """Stateful: tracks to rows, annotations with trails, and per-vehicle summaries."""
 
     trail_s: float = 2.0
+    trail_step_s: float = 0.2
     evict_s: float = 5.0
 
     def build(self, state: "TrackOutputsState | None") -> "TrackOutputsLogic":
@@ -75,11 +71,18 @@ class TrackOutputsState:
 class TrackOutputsLogic:
     def __init__(self, cfg: TrackOutputs, st: TrackOutputsState):
         self.cfg, self.st = cfg, st
+        self._colours: dict[int, bytes] = {}  # a cache: a track's colour follows from its id
 
     def snapshot(self) -> TrackOutputsState:
         import copy
 
         return copy.deepcopy(self.st)
+
+    def _colour(self, vid: int) -> bytes:
+        c = self._colours.get(vid)
+        if c is None:
+            c = self._colours[vid] = _colour(vid)
+        return c
 
     def on_item(self, tr: Tracks) -> list:
         cfg, st, ctx = self.cfg, self.st, tr.ctx
@@ -91,50 +94,49 @@ class TrackOutputsLogic:
                 "x_m": tr.x_m, "y_m": tr.y_m, "vx_mps": tr.vx_mps, "vy_mps": tr.vy_mps, "speed_kmh": tr.speed_kmh,
                 "heading_deg": tr.heading_deg, "direction": tr.direction, "dir_class": classes, "lane": tr.lane,
                 "measured": tr.measured}
-        ann = ImageAnnotations()
-        centres = 0.5 * (tr.xyxy[:, :2] + tr.xyxy[:, 2:])
-        for i in range(n):
-            vid = int(tr.id[i])
-            x0, y0, x1, y1 = (float(v) for v in tr.xyxy[i])
-            col = _colour(vid)
-            box = PointsAnnotation(type=PointsAnnotation.LINE_LOOP, outline_color=col, thickness=2.0 if tr.measured[i] else 1.0,
-                                   points=[Point2(x=x0, y=y0), Point2(x=x1, y=y0), Point2(x=x1, y=y1), Point2(x=x0, y=y1)])
-            _stamp(box, t)
-            ann.points.append(box)
+        step_ns, keep_ns = int(cfg.trail_step_s * 1e9), int(cfg.trail_s * 1e9)
+        # plain Python numbers: one conversion for the frame, not one per value
+        ids, measured = tr.id.tolist(), tr.measured.tolist()
+        xs, ys, speeds = tr.x_m.tolist(), tr.y_m.tolist(), tr.speed_kmh.tolist()
+        dirs, lanes = tr.direction.tolist(), tr.lane.tolist()
+        centres = (0.5 * (tr.xyxy[:, :2] + tr.xyxy[:, 2:])).tolist()
+        colours, trail_xy, trail_n = [], [], []
+        for i, vid in enumerate(ids):
+            colours.append(self._colour(vid))
+            u, v = centres[i]
             trail = st.trails.setdefault(vid, [])
-            trail.append((t, float(centres[i, 0]), float(centres[i, 1])))
-            while trail and trail[0][0] < t - cfg.trail_s * 1e9:
+            if not trail or t - trail[-1][0] >= step_ns:
+                trail.append((t, u, v))
+            while trail and trail[0][0] < t - keep_ns:
                 trail.pop(0)
-            if len(trail) > 1:
-                line = PointsAnnotation(type=PointsAnnotation.LINE_STRIP, outline_color=col, thickness=1.0,
-                                        points=[Point2(x=u, y=v) for _, u, v in trail])
-                _stamp(line, t)
-                ann.points.append(line)
-            txt = TextAnnotation(position=Point2(x=x0, y=max(0.0, y0 - 2)), text=f"{vid} {tr.speed_kmh[i]:.0f} km/h",
-                                 font_size=12.0, text_color=col, background_color=Color(r=0, g=0, b=0, a=0.5))
-            _stamp(txt, t)
-            ann.texts.append(txt)
+            trail_xy += [(pu, pv) for _, pu, pv in trail]
+            if trail[-1][0] != t:
+                trail_xy.append((u, v))  # the trail ends at the box
+            trail_n.append(len(trail) + (trail[-1][0] != t))
             s = st.summary.get(vid)
             if s is None:
-                s = st.summary[vid] = [t, t, 0.0, 0.0, 0, 0, float(tr.x_m[i]), float(tr.y_m[i]), 0]
-            s[2] += float(np.hypot(tr.x_m[i] - s[6], tr.y_m[i] - s[7]))
-            s[1], s[6], s[7] = t, float(tr.x_m[i]), float(tr.y_m[i])
-            s[3] += float(tr.speed_kmh[i])
+                s = st.summary[vid] = [t, t, 0.0, 0.0, 0, 0, xs[i], ys[i], 0]
+            s[2] += math.hypot(xs[i] - s[6], ys[i] - s[7])
+            s[1], s[6], s[7] = t, xs[i], ys[i]
+            s[3] += speeds[i]
             s[4] += 1
-            s[5] += int(tr.direction[i])
-            if tr.lane[i]:
-                s[8] = int(tr.lane[i])  # the lane it was last seen in
-        _stamp(ann, t)
+            s[5] += dirs[i]
+            if lanes[i]:
+                s[8] = lanes[i]  # the lane it was last seen in
+        labels = [f"{vid} {sp:.0f} km/h" for vid, sp in zip(ids, speeds)]
+        ann = annotations.image_annotations(t, tr.xyxy, colours, np.where(tr.measured, 2.0, 1.0),
+                                           np.array(trail_xy, float).reshape(-1, 2), trail_n, labels)
         out = [TableRows("tracks", cols),
                McapOut(ANNOTATIONS, topics.SCHEMA_ANNOTATIONS, "protobuf", foxglove.descriptor_set(topics.SCHEMA_ANNOTATIONS),
-                       "protobuf", t, ann.SerializeToString()),
+                       "protobuf", t, ann),
                McapOut(TRACKS, "harpy.Tracks", "jsonschema", _JSON_SCHEMA, "json", t, json.dumps({
-                   "t_ns": t, "frame": ctx.index, "id": tr.id.tolist(), "x_m": np.round(tr.x_m, 3).tolist(),
+                   "t_ns": t, "frame": ctx.index, "id": ids, "x_m": np.round(tr.x_m, 3).tolist(),
                    "y_m": np.round(tr.y_m, 3).tolist(), "speed_kmh": np.round(tr.speed_kmh, 2).tolist(),
-                   "measured": tr.measured.tolist()}, separators=(",", ":")).encode())]
+                   "measured": measured}, separators=(",", ":")).encode())]
         gone = sorted(k for k, v in st.summary.items() if t - v[1] > cfg.evict_s * 1e9)
         for vid in sorted(k for k, v in st.trails.items() if t - v[-1][0] > cfg.evict_s * 1e9):
             del st.trails[vid]
+            self._colours.pop(vid, None)
         out += self._vehicles(gone)
         return out
 

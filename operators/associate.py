@@ -25,14 +25,20 @@ def iou_batch(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """IoU of every box in ``a`` (N, 4) with every box in ``b`` (M, 4), xyxy: (N, M)."""
     if len(a) == 0 or len(b) == 0:
         return np.zeros((len(a), len(b)))
-    x0 = np.maximum(a[:, None, 0], b[None, :, 0])
-    y0 = np.maximum(a[:, None, 1], b[None, :, 1])
-    x1 = np.minimum(a[:, None, 2], b[None, :, 2])
-    y1 = np.minimum(a[:, None, 3], b[None, :, 3])
-    inter = np.clip(x1 - x0, 0, None) * np.clip(y1 - y0, 0, None)
-    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
-    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
-    return inter / np.maximum(area_a[:, None] + area_b[None, :] - inter, 1e-9)
+    ax0, ay0, ax1, ay1 = (np.ascontiguousarray(a[:, i], float)[:, None] for i in range(4))
+    bx0, by0, bx1, by1 = (np.ascontiguousarray(b[:, i], float) for i in range(4))
+    inter = np.minimum(ax1, bx1)
+    inter -= np.maximum(ax0, bx0)
+    np.maximum(inter, 0.0, out=inter)
+    h = np.minimum(ay1, by1)
+    h -= np.maximum(ay0, by0)
+    np.maximum(h, 0.0, out=h)
+    inter *= h
+    union = (ax1 - ax0) * (ay1 - ay0) + (bx1 - bx0) * (by1 - by0)
+    union -= inter
+    np.maximum(union, 1e-9, out=union)
+    inter /= union
+    return inter
 
 
 def _solve(cost: np.ndarray, allowed: np.ndarray):
@@ -46,6 +52,58 @@ def _solve(cost: np.ndarray, allowed: np.ndarray):
     return np.stack([r[ok], k[ok]], 1).astype(np.int64)
 
 
+def overlapping_pairs(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i, j) of boxes of ``a`` and ``b`` whose x intervals may overlap: ``b`` sorted by
+    its left edge, each box of ``a`` is given the run of ``b`` that starts within its reach. About
+    linear in the boxes where a full IoU matrix is quadratic."""
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    order = np.argsort(b[:, 0], kind="stable")
+    bx0 = b[order, 0]
+    wmax = float((b[:, 2] - b[:, 0]).max())
+    lo = np.searchsorted(bx0, a[:, 0] - wmax, "left")
+    hi = np.searchsorted(bx0, a[:, 2], "left")
+    n = np.maximum(hi - lo, 0)
+    ii = np.repeat(np.arange(len(a)), n)
+    start = np.cumsum(n) - n
+    jj = order[np.arange(int(n.sum())) - np.repeat(start - lo, n)]
+    return ii, jj
+
+
+def _iou_pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of a[k] with b[k] for every k (both (K, 4))."""
+    w = np.clip(np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]), 0, None)
+    h = np.clip(np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]), 0, None)
+    inter = w * h
+    union = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]) + (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]) - inter
+    return inter / np.maximum(union, 1e-9)
+
+
+def _solve_sparse(ii: np.ndarray, jj: np.ndarray, cost: np.ndarray, n: int, m: int) -> np.ndarray:
+    """The assignment of :func:`_solve` over the allowed pairs (ii, jj) only, by row.
+
+    A row and a column that allow only each other are a pair of every optimal assignment (the
+    solver first maximises the allowed pairs, and this one never competes); the solver sees only
+    the rest: in free flow, nearly every box has one candidate."""
+    if len(ii) == 0:
+        return np.zeros((0, 2), np.int64)
+    rc, cc = np.bincount(ii, minlength=n), np.bincount(jj, minlength=m)
+    lone = (rc[ii] == 1) & (cc[jj] == 1)
+    r1, k1 = ii[lone], jj[lone]
+    rest = ~lone
+    if rest.any():
+        rows, ri = np.unique(ii[rest], return_inverse=True)
+        cols, ci = np.unique(jj[rest], return_inverse=True)
+        sub = np.full((len(rows), len(cols)), 1e6)
+        ok = np.zeros(sub.shape, bool)
+        sub[ri, ci], ok[ri, ci] = cost[rest], True
+        r, k = linear_sum_assignment(sub)
+        keep = ok[r, k]
+        r1, k1 = np.concatenate([r1, rows[r[keep]]]), np.concatenate([k1, cols[k[keep]]])
+    o = np.argsort(r1, kind="stable")
+    return np.stack([r1[o], k1[o]], 1).astype(np.int64)
+
+
 def unmatched(n: int, matched: np.ndarray) -> np.ndarray:
     """Indices in range(n) not in ``matched``, ascending (a mask: cheaper than a set difference)."""
     free = np.ones(n, bool)
@@ -54,9 +112,18 @@ def unmatched(n: int, matched: np.ndarray) -> np.ndarray:
 
 
 def associate_iou(tracks_xyxy: np.ndarray, dets_xyxy: np.ndarray, min_iou: float):
-    """Stage 1. Returns (matches (K, 2) [track, det], unmatched dets, unmatched tracks)."""
-    iou = iou_batch(tracks_xyxy, dets_xyxy)
-    m = _solve(1.0 - iou, iou >= min_iou)
+    """Stage 1. Returns (matches (K, 2) [track, det], unmatched dets, unmatched tracks).
+
+    With ``min_iou`` > 0 only boxes whose x intervals overlap are scored (:func:`overlapping_pairs`):
+    the same assignment as over the full IoU matrix, at a fraction of its cost with many boxes."""
+    if min_iou > 0:
+        ii, jj = overlapping_pairs(tracks_xyxy, dets_xyxy)
+        iou = _iou_pairs(tracks_xyxy[ii], dets_xyxy[jj])
+        ok = iou >= min_iou
+        m = _solve_sparse(ii[ok], jj[ok], 1.0 - iou[ok], len(tracks_xyxy), len(dets_xyxy))
+    else:
+        iou = iou_batch(tracks_xyxy, dets_xyxy)
+        m = _solve(1.0 - iou, iou >= min_iou)
     ud = unmatched(len(dets_xyxy), m[:, 1])
     ut = unmatched(len(tracks_xyxy), m[:, 0])
     return m, ud, ut

@@ -18,13 +18,14 @@ histogram's peaks at least ``min_lane_gap_m`` apart become the lane centres, fro
 of the run; a sample within ``max_lane_offset_m`` of a centre gets its lane (1 = the rightmost in
 the direction of travel), otherwise 0, as does every sample before the lanes are known.
 
-State: the tracks waiting out the latency, per track its samples inside the widest window; a
-track unseen for ``evict_s`` is evicted.
+State: the tracks waiting out the latency, and the positions of the last frames inside the widest
+window as one (track slot x frame) array, so every track's window is found at once; a track
+unseen for ``evict_s`` is evicted and its slot reused. The arrays grow (doubling) to the tracks
+in view and the frames in the window, never with the length of the flight.
 """
 
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass, field, replace
 
@@ -58,12 +59,22 @@ class Config:
         return Logic(self, state or State())
 
 
+_EMPTY = np.iinfo(np.int64).min  # time of a frame column not written yet
+
+
 @dataclass
 class State:
-    hist: dict[int, list[tuple[int, float, float]]] = field(default_factory=dict)  # id -> [(t_ns, x, y)]
-    first: dict[int, tuple[float, float]] = field(default_factory=dict)             # id -> first position
-    last_seen: dict[int, int] = field(default_factory=dict)
-    pending: list = field(default_factory=list)  # Tracks waiting for the future half of their window
+    slot_of: dict[int, int] = field(default_factory=dict)    # track id -> row of the arrays below
+    free: list[int] = field(default_factory=list)            # rows to reuse (a stack)
+    row_id: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # per row: its track, -1 free
+    x: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))      # (rows, columns) positions, m
+    y: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    has: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), bool))  # track seen in that frame
+    col_t: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # log time of each column
+    head: int = 0                                            # the column the next frame overwrites (the oldest)
+    first: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # per row: first position
+    last_seen: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    pending: list = field(default_factory=list)  # (Tracks, their rows) waiting for the future half of their window
     lane_hist: dict[int, dict[int, int]] = field(default_factory=dict)  # direction -> bin -> count
     lane_n: dict[int, int] = field(default_factory=dict)
     lane_centres: dict[int, list[float]] = field(default_factory=dict)  # direction -> centres, lane 1 first
@@ -81,9 +92,9 @@ class Logic:
 
     def snapshot(self) -> State:
         st = self.st
-        return State({k: list(v) for k, v in st.hist.items()}, dict(st.first), dict(st.last_seen), list(st.pending),
-                     {d: dict(h) for d, h in st.lane_hist.items()}, dict(st.lane_n),
-                     {d: list(c) for d, c in st.lane_centres.items()})
+        return State(dict(st.slot_of), list(st.free), st.row_id.copy(), st.x.copy(), st.y.copy(), st.has.copy(), st.col_t.copy(), st.head,
+                     st.first.copy(), st.last_seen.copy(), list(st.pending), {d: dict(h) for d, h in st.lane_hist.items()},
+                     dict(st.lane_n), {d: list(c) for d, c in st.lane_centres.items()})
 
     def _lanes(self, across: np.ndarray, direction: np.ndarray, speed: np.ndarray) -> np.ndarray:
         """Lane of each sample (0 while the lanes are not known yet); learns the lanes first."""
@@ -131,66 +142,112 @@ class Logic:
     def on_item(self, tr: Tracks) -> list:
         cfg, st = self.cfg, self.st
         t = tr.ctx.t_ns
-        for vid, x, y in zip(tr.id.tolist(), tr.x_m.tolist(), tr.y_m.tolist()):
-            st.hist.setdefault(vid, []).append((t, x, y))
-            st.first.setdefault(vid, (x, y))
-            st.last_seen[vid] = t
-        st.pending.append(tr)
         lag = int(cfg.max_window_s / 2 * 1e9)
+        # the oldest frame still needed: the widest window of the oldest frame waiting
+        keep_from = (st.pending[0][0].ctx.t_ns if st.pending else t) - lag
+        if len(st.col_t) == 0 or st.col_t[st.head] >= keep_from:
+            self._grow_columns()
+        c = st.head
+        st.head = (c + 1) % len(st.col_t)
+        st.col_t[c] = t
+        st.has[:, c] = False
+        rows = self._rows(tr.id.tolist(), tr.x_m, tr.y_m)
+        st.x[rows, c] = tr.x_m
+        st.y[rows, c] = tr.y_m
+        st.has[rows, c] = True
+        st.last_seen[rows] = t
+        st.pending.append((tr, rows))
         out = []
-        while st.pending and st.pending[0].ctx.t_ns <= t - lag:
-            out += self._emit(st.pending.pop(0))
-        self._prune(t)
+        while st.pending and st.pending[0][0].ctx.t_ns <= t - lag:
+            out += self._emit(*st.pending.pop(0))
+        self._evict(t)
         return out
 
     def on_eof(self) -> list:
         out = []
         while self.st.pending:
-            out += self._emit(self.st.pending.pop(0))
+            out += self._emit(*self.st.pending.pop(0))
         return out
 
-    def _prune(self, t: int) -> None:
-        st, cfg = self.st, self.cfg
-        oldest = st.pending[0].ctx.t_ns if st.pending else t
-        keep_from = oldest - int(cfg.max_window_s / 2 * 1e9)
-        for vid in sorted(st.hist):
-            h = st.hist[vid]
-            while len(h) > 1 and h[1][0] <= keep_from:
-                h.pop(0)
-        for vid in sorted(k for k, v in st.last_seen.items() if t - v > cfg.evict_s * 1e9):
-            del st.last_seen[vid], st.hist[vid], st.first[vid]
+    def _grow_columns(self) -> None:
+        st = self.st
+        n = len(st.col_t)
+        order = (st.head + np.arange(n)) % n  # oldest first
+        m = max(64, 2 * n)
+        x, y, has = np.zeros((len(st.x), m)), np.zeros((len(st.x), m)), np.zeros((len(st.x), m), bool)
+        x[:, :n], y[:, :n], has[:, :n] = st.x[:, order], st.y[:, order], st.has[:, order]
+        col_t = np.full(m, _EMPTY, np.int64)
+        col_t[:n] = st.col_t[order]
+        st.x, st.y, st.has, st.col_t, st.head = x, y, has, col_t, n
 
-    def _speed(self, h: list, tc: int, vx: float, vy: float) -> float:
-        """Centred windowed speed at tc (km/h) from samples h [(t, x, y)], widening for slow vehicles."""
-        cfg = self.cfg
+    def _rows(self, ids: list[int], x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The rows of ``ids``, new tracks given free rows (their first position recorded)."""
+        st = self.st
+        got = [st.slot_of.get(vid) for vid in ids]
+        for i in [i for i, r in enumerate(got) if r is None]:
+            if not st.free:
+                self._grow_rows()
+            r = got[i] = st.slot_of[ids[i]] = st.free.pop()
+            st.row_id[r] = ids[i]
+            st.first[r] = x[i], y[i]
+        return np.array(got, np.int64)
+
+    def _grow_rows(self) -> None:
+        st = self.st
+        n, m = len(st.x), max(64, 2 * len(st.x))
+        grow = lambda a, fill: np.concatenate([a, np.full((m - n,) + a.shape[1:], fill, a.dtype)])  # noqa: E731
+        st.x, st.y, st.has = grow(st.x, 0.0), grow(st.y, 0.0), grow(st.has, False)
+        st.first, st.last_seen, st.row_id = grow(st.first, 0.0), grow(st.last_seen, 0), grow(st.row_id, -1)
+        st.free.extend(range(m - 1, n - 1, -1))  # lowest row first
+
+    def _evict(self, t: int) -> None:
+        """Free the rows of tracks unseen for ``evict_s`` (never less than the widest window, so
+        that no track waiting in ``pending`` loses its row)."""
+        st = self.st
+        after = max(self.cfg.evict_s, self.cfg.max_window_s) * 1e9
+        gone = np.nonzero((st.row_id >= 0) & (t - st.last_seen > after))[0]
+        for r in sorted(gone.tolist(), key=lambda r: st.row_id[r]):
+            del st.slot_of[int(st.row_id[r])]
+            st.row_id[r] = -1
+            st.has[r] = False
+            st.free.append(r)
+
+    def _speed(self, rows: np.ndarray, tc: int, fallback: np.ndarray) -> np.ndarray:
+        """Centred windowed speed at tc (km/h) of the tracks in ``rows``, widening for slow vehicles:
+        over the widest window that first covers ``min_travel_m``, from its first and last sample."""
+        cfg, st = self.cfg, self.st
+        n = len(st.col_t)
+        order = (st.head + np.arange(n)) % n
+        tt = st.col_t[order]  # ascending: columns not written yet hold the smallest time
+        has = st.has[rows][:, order]
+        best = fallback.copy()
+        done = np.zeros(len(rows), bool)
         half = cfg.speed_window_s / 2
-        best = None
         for _ in range(4):
-            lo, hi = tc - int(half * 1e9), tc + int(half * 1e9)
-            i0 = bisect.bisect_left(h, (lo,))
-            i1 = bisect.bisect_right(h, (hi, math.inf, math.inf)) - 1
-            if i1 > i0:
-                (t0, x0, y0), (t1, x1, y1) = h[i0], h[i1]
-                span = (t1 - t0) / 1e9
-                dist = math.hypot(x1 - x0, y1 - y0)
-                if span >= cfg.min_span_s:
-                    best = dist / span * 3.6
-                    if dist >= cfg.min_travel_m:
-                        break
-            if half >= cfg.max_window_s / 2:
+            a = int(np.searchsorted(tt, tc - int(half * 1e9), "left"))
+            b = int(np.searchsorted(tt, tc + int(half * 1e9), "right"))
+            w = has[:, a:b]
+            if b > a:
+                i0 = a + w.argmax(1)
+                i1 = b - 1 - w[:, ::-1].argmax(1)
+                c0, c1 = order[i0], order[i1]
+                span = (tt[i1] - tt[i0]) / 1e9
+                dist = np.hypot(st.x[rows, c1] - st.x[rows, c0], st.y[rows, c1] - st.y[rows, c0])
+                upd = ~done & w.any(1) & (i1 > i0) & (span >= cfg.min_span_s)
+                best[upd] = dist[upd] / span[upd] * 3.6
+                done |= upd & (dist >= cfg.min_travel_m)
+            if half >= cfg.max_window_s / 2 or done.all():
                 break
             half = min(cfg.max_window_s / 2, half * 2)
-        return best if best is not None else float(np.hypot(vx, vy)) * 3.6
+        return best
 
-    def _emit(self, tr: Tracks) -> list:
+    def _emit(self, tr: Tracks, rows: np.ndarray) -> list:
         cfg, st = self.cfg, self.st
         t = tr.ctx.t_ns
         n = len(tr)
-        ids = tr.id.tolist()
-        vx, vy = tr.vx_mps.tolist(), tr.vy_mps.tolist()
-        speed = np.array([self._speed(st.hist.get(vid, []), t, vx[i], vy[i]) for i, vid in enumerate(ids)], float)
-        first = np.array([st.first.get(vid, (x, y)) for vid, x, y in zip(ids, tr.x_m.tolist(), tr.y_m.tolist())],
-                         float).reshape(-1, 2)
+        # the Kalman velocity where no window has two samples
+        speed = self._speed(rows, t, np.hypot(tr.vx_mps, tr.vy_mps) * 3.6) if n else np.zeros(0)
+        first = st.first[rows]
         net, _ = along_across(tr.x_m - first[:, 0], tr.y_m - first[:, 1], cfg.road_angle_deg)
         va, _ = along_across(tr.vx_mps, tr.vy_mps, cfg.road_angle_deg)
         # the net displacement once it is clear (stable through stop-and-go), else the velocity
@@ -202,9 +259,15 @@ class Logic:
         out = replace(tr, speed_kmh=speed, heading_deg=heading, direction=direction, lane=lanes)
         ctx = tr.ctx
         info = {"frame": ctx.index, "altitude_m": ctx.altitude_m, "gsd_m_per_px": ctx.gsd_m,
-                "reg_scale": float(np.sqrt(abs(np.linalg.det(ctx.A_ref[:, :2])))), "reg_ok": ctx.reg_ok}
+                "reg_scale": _scale(ctx.A_ref), "reg_ok": ctx.reg_ok}
         samples = VehicleSamples(t_ns=t, id=tr.id, x_m=along, direction=direction, lane=out.lane, info=info)
         return [out, samples]
+
+
+def _scale(A: np.ndarray) -> float:
+    """The uniform scale of a 2x3 similarity: the root of its linear part's determinant."""
+    (a, b, _), (c, d, _) = A.tolist()
+    return math.sqrt(abs(a * d - b * c))
 
 
 def dir_class(heading_deg: np.ndarray) -> list[str]:

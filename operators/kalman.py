@@ -72,6 +72,15 @@ class State:
             setattr(self, f, getattr(self, f)[mask])
 
 
+def _inv2(S: np.ndarray) -> np.ndarray:
+    """Inverses of (n, 2, 2) matrices in closed form."""
+    a, b, c, d = S[:, 0, 0], S[:, 0, 1], S[:, 1, 0], S[:, 1, 1]
+    det = a * d - b * c
+    out = np.empty_like(S)
+    out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1] = d / det, -b / det, -c / det, a / det
+    return out
+
+
 class Logic:
     def __init__(self, cfg: Config, st: State):
         self.cfg, self.st = cfg, st
@@ -85,29 +94,34 @@ class Logic:
         return []
 
     def _predict(self, dt: float) -> None:
+        """X <- F X, P <- F P F' + Q for F = [[I, dt I], [0, I]], written out by 2x2 blocks (a
+        batched 4x4 matmul costs more than the arithmetic)."""
         st, q = self.st, self.cfg.accel_sigma ** 2
-        F = np.array([[1, 0, dt, 0], [0, 1, 0, dt], [0, 0, 1, 0], [0, 0, 0, 1.0]])
-        Q = q * np.array([[dt**3 / 3, 0, dt**2 / 2, 0], [0, dt**3 / 3, 0, dt**2 / 2],
-                          [dt**2 / 2, 0, dt, 0], [0, dt**2 / 2, 0, dt]])
-        st.X = st.X @ F.T
-        st.P = F @ st.P @ F.T + Q
+        st.X[:, :2] += dt * st.X[:, 2:]
+        P = st.P
+        A, B, C = P[:, :2, :2], P[:, :2, 2:], P[:, 2:, 2:]
+        Bt = P[:, 2:, :2]
+        A += dt * (B + Bt) + dt * dt * C  # uses B and C before they change
+        B += dt * C
+        Bt += dt * C
+        i = np.arange(2)
+        A[:, i, i] += q * dt ** 3 / 3
+        B[:, i, i] += q * dt ** 2 / 2
+        Bt[:, i, i] += q * dt ** 2 / 2
+        C[:, i, i] += q * dt
 
     def _innovation_inv(self) -> np.ndarray:
-        R = self.cfg.meas_sigma_m ** 2
-        S = self.st.P[:, :2, :2] + R * np.eye(2)
-        return np.linalg.inv(S)
+        return _inv2(self.st.P[:, :2, :2] + self.cfg.meas_sigma_m ** 2 * np.eye(2))
 
     def _update(self, idx: np.ndarray, z: np.ndarray) -> None:
         st = self.st
         if len(idx) == 0:
             return
         P = st.P[idx]
-        S = P[:, :2, :2] + self.cfg.meas_sigma_m ** 2 * np.eye(2)
-        K = P[:, :, :2] @ np.linalg.inv(S)                 # (k, 4, 2)
+        K = P[:, :, :2] @ _inv2(P[:, :2, :2] + self.cfg.meas_sigma_m ** 2 * np.eye(2))  # (k, 4, 2)
         nu = z - st.X[idx, :2]
-        st.X[idx] = st.X[idx] + np.einsum("kij,kj->ki", K, nu)
-        I_KH = np.eye(4) - K @ np.array([[1, 0, 0, 0], [0, 1, 0, 0.0]])
-        st.P[idx] = I_KH @ P
+        st.X[idx] += (K @ nu[:, :, None])[:, :, 0]
+        st.P[idx] = P - K @ P[:, :2, :]  # (I - K H) P with H = [I 0]
 
     def on_item(self, det: Detections) -> list:
         cfg, st, ctx = self.cfg, self.st, det.ctx
@@ -165,14 +179,14 @@ class Logic:
             st.confirmed = np.concatenate([st.confirmed, np.full(k, cfg.min_hits <= 1)])
             measured = np.concatenate([measured, np.ones(k, bool)])
         out = st.confirmed
-        c = ctx.ground_to_ref(st.X[out, :2]) if out.any() else np.zeros((0, 2))
-        ref_box = np.concatenate([c - st.wh[out] / 2, c + st.wh[out] / 2], 1) if out.any() else np.zeros((0, 4))
-        if out.any():
-            corners = np.stack([ref_box[:, [0, 1]], ref_box[:, [2, 1]], ref_box[:, [2, 3]], ref_box[:, [0, 3]]], 1)
-            fr = ctx.ref_to_frame(corners.reshape(-1, 2)).reshape(-1, 4, 2)
-            xyxy = np.concatenate([fr.min(1), fr.max(1)], 1)
-        else:
-            xyxy = np.zeros((0, 4))
+        c = ctx.ground_to_ref(st.X[out, :2])
+        half = st.wh[out] / 2
+        # the frame box of the reference box: an affine map takes a box's centre to the centre and
+        # its half extents through the absolute linear part
+        Mi = ctx.ref_inverse()
+        c_fr = c @ Mi[:, :2].T + Mi[:, 2]
+        h_fr = half @ np.abs(Mi[:, :2]).T
+        xyxy = np.concatenate([c_fr - h_fr, c_fr + h_fr], 1)
         tr = Tracks(ctx=ctx, id=st.id[out], x_m=st.X[out, 0], y_m=st.X[out, 1], vx_mps=st.X[out, 2],
                     vy_mps=st.X[out, 3], xyxy=xyxy, measured=measured[out])
         return [det, tr]

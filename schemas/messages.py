@@ -15,16 +15,20 @@ import numpy as np
 
 @dataclass(frozen=True, eq=False)
 class Frame:
-    """One decoded video frame: BGR ``uint8`` (H, W, 3), its log time and its ordinal in this replay."""
+    """One decoded video frame: BGR ``uint8`` (H, W, 3), its log time and its ordinal in this replay;
+    ``luma``: the decoder's own luma plane (H, W) where it has one (video), else None."""
 
     t_ns: int
     index: int
     image: np.ndarray
     topic: str = "/camera/video"
+    luma: np.ndarray | None = None
 
     def __post_init__(self):
         if self.image.ndim != 3 or self.image.shape[2] != 3 or self.image.dtype != np.uint8:
             raise ValueError(f"frame image: expected (H, W, 3) uint8, got {self.image.shape} {self.image.dtype}")
+        if self.luma is not None and self.luma.shape != self.image.shape[:2]:
+            raise ValueError(f"frame luma: expected {self.image.shape[:2]}, got {self.luma.shape}")
 
     @property
     def width(self) -> int:
@@ -142,10 +146,16 @@ class FrameContext:
         ref[:, 1] = -g[:, 1] / self.gsd_ref_m + self.cy
         return ref
 
+    def ref_inverse(self) -> np.ndarray:
+        """2x3 affine taking reference pixels to this frame's (the inverse of ``A_ref``)."""
+        (a, b, tx), (c, d, ty) = self.A_ref.tolist()
+        det = a * d - b * c
+        ia, ib, ic, id_ = d / det, -b / det, -c / det, a / det
+        return np.array([[ia, ib, -(ia * tx + ib * ty)], [ic, id_, -(ic * tx + id_ * ty)]])
+
     def ref_to_frame(self, ref: np.ndarray) -> np.ndarray:
-        M = np.vstack([self.A_ref, [0.0, 0.0, 1.0]])
-        Mi = np.linalg.inv(M)
-        return ref @ Mi[:2, :2].T + Mi[:2, 2]
+        Mi = self.ref_inverse()
+        return ref @ Mi[:, :2].T + Mi[:, 2]
 
 
 @dataclass(frozen=True, eq=False)

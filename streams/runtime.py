@@ -168,7 +168,7 @@ class Runtime:
                 dec = self._decoders[m.topic] = VideoDecoder(pkt.fmt, m.topic, self.source)
             if is_keyframe(pkt.data, "h264" if pkt.fmt == "h264" else "h265"):
                 self.keyframe_time[m.topic] = m.log_time
-            decoded = dec.decode(pkt.data, pkt.t_ns)  # presentation time (log time is decode order)
+            decoded = dec.pictures(pkt.data, pkt.t_ns)  # presentation time (log time is decode order)
         else:  # still images
             import cv2
             import numpy as np
@@ -177,16 +177,16 @@ class Runtime:
             img = cv2.imdecode(np.frombuffer(pkt.data, np.uint8), cv2.IMREAD_COLOR)
             if img is None:
                 raise BadInput(f"{self.source}: {m.topic}: undecodable {pkt.fmt} image at log time {fmt_time(m.log_time)}")
-            decoded = [(m.log_time, img)]
+            decoded = [(m.log_time, img, None)]
         out = []
-        for t, img in decoded:
+        for t, img, _ in decoded:
             size = self._frame_size.setdefault(m.topic, img.shape[:2])
             if img.shape[:2] != size:  # registration, detection and the GSD all assume one frame size
                 raise BadInput(f"{self.source}: {m.topic}: frame of {img.shape[1]}x{img.shape[0]} px at log time "
                                f"{fmt_time(t)}; the log's first frame is {size[1]}x{size[0]} px")
         if deliver:
-            for t, img in decoded:
-                out.append(Frame(t_ns=t, index=self.frames, image=img, topic=m.topic))
+            for t, img, luma in decoded:
+                out.append(Frame(t_ns=t, index=self.frames, image=img, topic=m.topic, luma=luma))
                 self.frames += 1
         return out
 

@@ -109,7 +109,9 @@ class VideoDecoder:
     """Decode one video channel's access units to BGR frames.
 
     ``decode(data, t_ns)`` returns the frames that came out as ``(t_ns, bgr)``; with no
-    B-frames each packet gives its own frame at once. Raises :class:`BadInput` naming the
+    B-frames each packet gives its own frame at once. ``pictures`` gives ``(t_ns, bgr, luma)``:
+    the luma plane too, a view into the decoded picture, so that registration needs no colour
+    conversion. Raises :class:`BadInput` naming the
     topic and log time on a packet FFmpeg cannot decode.
     """
 
@@ -122,6 +124,9 @@ class VideoDecoder:
         self._started = False
 
     def decode(self, data: bytes, t_ns: int) -> list[tuple[int, np.ndarray]]:
+        return [(t, bgr) for t, bgr, _ in self.pictures(data, t_ns)]
+
+    def pictures(self, data: bytes, t_ns: int) -> list[tuple[int, np.ndarray, np.ndarray]]:
         if not self._started:
             if not is_keyframe(data, "h264" if self.fmt == "h264" else "h265"):
                 return []  # a decoder can only start at a keyframe: skip what precedes it
@@ -132,7 +137,7 @@ class VideoDecoder:
             frames = self._ctx.decode(pkt)
         except av.error.FFmpegError as e:
             raise BadInput(f"{self.source}: {self.topic}: undecodable video packet at log time {fmt_time(t_ns)}: {e}") from None
-        return [(int(fr.pts), i420_to_bgr(fr.to_ndarray(format="yuv420p"))) for fr in frames]
+        return [_picture(fr) for fr in frames]
 
     def flush(self) -> list[tuple[int, np.ndarray]]:
         if not self._started:
@@ -141,4 +146,9 @@ class VideoDecoder:
             frames = self._ctx.decode(None)
         except av.error.FFmpegError:
             return []
-        return [(int(fr.pts), i420_to_bgr(fr.to_ndarray(format="yuv420p"))) for fr in frames]
+        return [(t, bgr) for t, bgr, _ in map(_picture, frames)]
+
+
+def _picture(fr) -> tuple[int, np.ndarray, np.ndarray]:
+    yuv = fr.to_ndarray(format="yuv420p")
+    return int(fr.pts), i420_to_bgr(yuv), yuv[: fr.height]

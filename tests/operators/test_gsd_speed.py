@@ -78,7 +78,7 @@ def test_evicts_tracks_it_no_longer_sees():
     logic = Config(evict_s=1.0, max_window_s=0.2).build(None)
     logic.on_item(tracks(0.0, [7], [0.0], [0.0]))
     logic.on_item(tracks(2.0, [8], [0.0], [0.0]))
-    assert set(logic.st.hist) == {8}
+    assert set(logic.st.slot_of) == {8}
 
 
 def test_direction_classes():

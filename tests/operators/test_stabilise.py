@@ -2,6 +2,7 @@
 
 import cv2
 import numpy as np
+import pytest
 
 from operators.stabilise import Config
 from schemas.messages import Frame, GeoFrame
@@ -25,20 +26,25 @@ def similarity(scale, angle_deg, tx, ty):
     return np.array([[scale * np.cos(a), -scale * np.sin(a), tx], [scale * np.sin(a), scale * np.cos(a), ty]])
 
 
-def test_recovers_drift_scale_and_yaw_with_moving_vehicles():
-    world = texture()
+@pytest.mark.parametrize("f", [1, 4])
+def test_recovers_drift_scale_and_yaw_with_moving_vehicles(f):
+    """At the working width, and on 1920x1080 frames shrunk to it (the halving's pixel centres)."""
+    W, H = 480 * f, 270 * f
+    world = cv2.resize(texture(), None, fx=f, fy=f, interpolation=cv2.INTER_CUBIC)
     logic = Config(proc_width=480).build(None)
     # camera k sees world through M_k (frame px -> world px); A_ref = M_0^-1 M_k
-    M0 = similarity(1.0, 0.0, 100, 80)
+    M0 = similarity(1.0, 0.0, 100 * f, 80 * f)
     errs = []
     for k in range(25):
-        Mk = similarity(1.0 + 0.0008 * k, 0.03 * k, 100 + 0.4 * k, 80 - 0.3 * k)
+        Mk = similarity(1.0 + 0.0008 * k, 0.03 * k, (100 + 0.4 * k) * f, (80 - 0.3 * k) * f)
         frame = cv2.warpAffine(world, Mk, (W, H), flags=cv2.WARP_INVERSE_MAP | cv2.INTER_LINEAR)
         frame = frame.copy()
         for j in range(3):  # vehicles driving through
-            x = int(20 + 12 * k + 90 * j) % W
-            cv2.rectangle(frame, (x, 60 + 60 * j), (x + 22, 68 + 60 * j), (250, 250, 250), -1)
-        gf = logic.on_item(GeoFrame(Frame(t_ns=k * 100_000_000, index=k, image=frame), ctx(k * 0.1, k, W=W, H=H)))[0]
+            x = int(20 + 12 * k + 90 * j) % 480 * f
+            cv2.rectangle(frame, (x, (60 + 60 * j) * f), (x + 22 * f, (68 + 60 * j) * f), (250, 250, 250), -1)
+        luma = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if f > 1 else None  # as the decoder gives it
+        gf = logic.on_item(GeoFrame(Frame(t_ns=k * 100_000_000, index=k, image=frame, luma=luma),
+                                    ctx(k * 0.1, k, W=W, H=H)))[0]
         A = gf.ctx.A_ref
         true = np.linalg.inv(np.vstack([M0, [0, 0, 1]])) @ np.vstack([Mk, [0, 0, 1]])
         corners = np.array([[0, 0], [W, 0], [W, H], [0, H]], float)
@@ -46,7 +52,7 @@ def test_recovers_drift_scale_and_yaw_with_moving_vehicles():
         ref = corners @ true[:2, :2].T + true[:2, 2]
         errs.append(np.abs(est - ref).max())
         assert gf.ctx.reg_ok
-    assert max(errs) < 0.35, f"worst corner error {max(errs):.3f} px"
+    assert max(errs) < 0.2, f"worst corner error {max(errs):.3f} px (full resolution)"
 
 
 def test_snapshot_holds_plain_arrays():
