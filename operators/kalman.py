@@ -25,7 +25,7 @@ import numpy as np
 
 from schemas.messages import Detections, Tracks
 
-from .associate import associate_distance, associate_iou, unmatched
+from .associate import associate_distance, associate_iou, overlapping_pairs, unmatched
 
 _FIELDS = ("id", "X", "P", "wh", "hits", "last_meas_ns", "confirmed")
 
@@ -39,7 +39,9 @@ class Config:
     ``coast_per_hit_s``: a track may coast for this much per detection it has had, up to
     ``max_coast_s`` (a vehicle followed for a while coasts the full time under a tree; a flickering
     false detection, confirmed on a few hits, does not linger); ``init_speed_sigma``: prior speed
-    uncertainty of a new track, m/s."""
+    uncertainty of a new track, m/s; ``dup_overlap``: two tracks whose boxes overlap by more than this
+    share of the smaller are one vehicle (the younger is dropped); ``part_inside``: an unmatched
+    detection with this share inside a matched track's predicted box is part of that vehicle."""
 
     min_iou: float = 0.15
     chi2_gate: float = 16.0
@@ -50,6 +52,8 @@ class Config:
     max_coast_s: float = 2.5
     coast_per_hit_s: float = 0.1
     init_speed_sigma: float = 15.0
+    dup_overlap: float = 0.7
+    part_inside: float = 0.7
 
     def build(self, state: "State | None") -> "Logic":
         return Logic(self, state or State())
@@ -123,6 +127,72 @@ class Logic:
         st.X[idx] += (K @ nu[:, :, None])[:, :, 0]
         st.P[idx] = P - K @ P[:, :2, :]  # (I - K H) P with H = [I 0]
 
+    def _parts(self, pred_box, m1, meas, dref, ud):
+        """Unmatched detections lying inside the predicted box of a track matched this frame are parts of
+        its vehicle (a gantry or a bridge cuts a vehicle in two): its measurement becomes the union
+        of its detections. Returns (measured boxes, unmatched detections left, detections used)."""
+        cfg = self.cfg
+        none = np.zeros(0, np.int64)
+        if not len(ud) or not len(m1):
+            return meas, ud, none
+        box_t = pred_box[m1[:, 0]]
+        ii, jj = overlapping_pairs(box_t, dref[ud])
+        if not len(ii):
+            return meas, ud, none
+        a, b = box_t[ii], dref[ud][jj]
+        w = np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0])
+        h = np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1])
+        inside = np.clip(w, 0, None) * np.clip(h, 0, None) / np.maximum(np.prod(b[:, 2:] - b[:, :2], 1), 1e-9)
+        sel = inside > cfg.part_inside
+        if not sel.any():
+            return meas, ud, none
+        # each part to the one track it lies deepest in (ties: the first match)
+        ii, jj, inside = ii[sel], jj[sel], inside[sel]
+        order = np.lexsort((ii, -inside, jj))
+        jj_s, first = np.unique(jj[order], return_index=True)
+        rows = ii[order][first]
+        meas = meas.copy()
+        np.minimum.at(meas[:, 0], rows, dref[ud][jj_s, 0])
+        np.minimum.at(meas[:, 1], rows, dref[ud][jj_s, 1])
+        np.maximum.at(meas[:, 2], rows, dref[ud][jj_s, 2])
+        np.maximum.at(meas[:, 3], rows, dref[ud][jj_s, 3])
+        used = ud[jj_s]
+        return meas, ud[~np.isin(ud, used)], used
+
+    def _duplicates(self, c_ref: np.ndarray, measured: np.ndarray) -> np.ndarray:
+        """Tracks on the same vehicle as another (their boxes overlap by more than ``dup_overlap`` of
+        the smaller): a vehicle found twice, or a new track beside the coasting one it should have
+        been. The older track (confirmed first, then the lower id) keeps its id, and takes the other's
+        state where only the other was measured this frame. Returns the mask of tracks to drop."""
+        st, cfg = self.st, self.cfg
+        drop = np.zeros(len(st.id), bool)
+        if len(st.id) < 2:
+            return drop
+        box = np.concatenate([c_ref - st.wh / 2, c_ref + st.wh / 2], 1)
+        i, j = overlapping_pairs(box, box)
+        i, j = i[i < j], j[i < j]
+        if not len(i):
+            return drop
+        a, b = box[i], box[j]
+        w = np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0])
+        h = np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1])
+        inter = np.clip(w, 0, None) * np.clip(h, 0, None)
+        area = np.prod(st.wh, 1)
+        over = inter / np.maximum(np.minimum(area[i], area[j]), 1e-9)
+        sel = over > cfg.dup_overlap
+        for p, q in zip(i[sel].tolist(), j[sel].tolist()):
+            if drop[p] or drop[q]:
+                continue
+            # keeper: confirmed first, then the older id
+            keep, other = (p, q) if (not st.confirmed[p], st.id[p]) < (not st.confirmed[q], st.id[q]) else (q, p)
+            if measured[other] and not measured[keep]:
+                st.X[keep], st.P[keep], st.wh[keep] = st.X[other], st.P[other], st.wh[other]
+                st.last_meas_ns[keep] = st.last_meas_ns[other]
+                measured[keep] = True
+            st.hits[keep] = max(st.hits[keep], st.hits[other])
+            drop[other] = True
+        return drop
+
     def on_item(self, det: Detections) -> list:
         cfg, st, ctx = self.cfg, self.st, det.ctx
         t = ctx.t_ns
@@ -137,31 +207,37 @@ class Logic:
         dc_ref = 0.5 * (dref[:, :2] + dref[:, 2:])
         dz = ctx.ref_to_ground(dc_ref) if len(dref) else np.zeros((0, 2))
         m1, ud, ut = associate_iou(pred_box, dref, cfg.min_iou)
+        meas = dref[m1[:, 1]]  # the measured box of each match
+        meas, ud, parts = self._parts(pred_box, m1, meas, dref, ud)
         m2 = np.zeros((0, 2), np.int64)
         if len(ud) and len(ut):
             m2, _, _ = associate_distance(st.X[ut, :2], self._innovation_inv()[ut], dz[ud], cfg.chi2_gate, cfg.max_gate_m)
             m2 = np.stack([ut[m2[:, 0]], ud[m2[:, 1]]], 1) if len(m2) else m2
         matches = np.concatenate([m1, m2]) if len(m2) else m1
-        ti, di = matches[:, 0], matches[:, 1]
-        self._update(ti, dz[di])
+        meas = np.concatenate([meas, dref[m2[:, 1]]]) if len(m2) else meas
+        ti, used = matches[:, 0], np.concatenate([matches[:, 1], parts])
+        self._update(ti, ctx.ref_to_ground(0.5 * (meas[:, :2] + meas[:, 2:])))
         if len(ti):
-            st.wh[ti] = 0.7 * st.wh[ti] + 0.3 * (dref[di, 2:] - dref[di, :2])
+            st.wh[ti] = 0.7 * st.wh[ti] + 0.3 * (meas[:, 2:] - meas[:, :2])
             st.hits[ti] += 1
             st.last_meas_ns[ti] = t
             st.confirmed[ti] |= st.hits[ti] >= cfg.min_hits
         measured = np.zeros(len(st.id), bool)
         measured[ti] = True
-        # drop: tentative tracks that missed, coasts too long, predictions out of the image
+        c_ref = ctx.ground_to_ref(st.X[:, :2])
+        dup = self._duplicates(c_ref, measured)
+        if dup.any():
+            c_ref = ctx.ground_to_ref(st.X[:, :2])  # a kept track may have taken its duplicate's state
+        # drop: duplicates, tentative tracks that missed, coasts too long, predictions out of the image
         W, H = ctx.width, ctx.height
-        c_ref = ctx.ground_to_ref(st.X[:, :2]) if len(st.id) else np.zeros((0, 2))
         c_fr = ctx.ref_to_frame(c_ref) if len(st.id) else np.zeros((0, 2))
         inside = (c_fr[:, 0] >= 0) & (c_fr[:, 0] < W) & (c_fr[:, 1] >= 0) & (c_fr[:, 1] < H)
         allowed_ns = np.minimum(cfg.max_coast_s, cfg.coast_per_hit_s * st.hits) * 1e9
-        keep = (measured | (st.confirmed & ((t - st.last_meas_ns) <= allowed_ns))) & (inside | measured)
+        keep = (measured | (st.confirmed & ((t - st.last_meas_ns) <= allowed_ns))) & (inside | measured) & ~dup
         st.select(keep)
         measured = measured[keep]
         # new tentative tracks
-        new = unmatched(len(dref), di)
+        new = unmatched(len(dref), used)
         if len(new):
             k = len(new)
             X = np.zeros((k, 4))

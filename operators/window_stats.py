@@ -28,7 +28,6 @@ outflow events) and :class:`DensityConfig` (vehicles in view and density per fra
 
 from __future__ import annotations
 
-import bisect
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -71,17 +70,28 @@ class EdieConfig:
 
 @dataclass
 class EdieState:
-    """Snapshot: window origin, watermark, last sample per vehicle, sums per open window."""
+    """Snapshot: window origin, watermark, last sample per vehicle (arrays sorted by id), sums per
+    open window (an array over direction, lane and cell), the vehicles seen per window key."""
 
     origin_ns: int | None = None
     watermark_ns: int | None = None
-    last: dict[int, tuple[int, float, int, int]] = field(default_factory=dict)  # id -> (t_ns, x, dir, lane)
-    sums: dict[tuple[int, int, int, int], list] = field(default_factory=dict)  # (win, dir, lane, cell) -> [m, s]
-    ids: dict[tuple[int, int, int, int], set] = field(default_factory=dict)
+    last_id: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    last_t: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    last_x: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    last_d: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    last_lane: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    last_key: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), np.int64))  # (window, cell, lane, dir) last counted
+    sums: dict[int, np.ndarray] = field(default_factory=dict)  # win -> (2 directions, lanes, cells, [m, s])
+    ids: dict[tuple[int, int, int, int], set] = field(default_factory=dict)  # (win, dir, lane, cell) -> ids
     first_ns: int | None = None
     next_win: int = 0                     # first window not yet emitted
-    groups: set = field(default_factory=set)  # (direction, lane) seen so far, lane 0 included
+    seen: np.ndarray = field(default_factory=lambda: np.zeros((2, 1), bool))  # (direction, lane) seen so far
     late_pieces: int = 0                  # pieces of segments that fell into windows already emitted
+
+
+def _di(d):
+    """Row of a direction in the sums: +1 -> 0, -1 -> 1."""
+    return (1 - d) // 2
 
 
 class EdieLogic:
@@ -91,108 +101,112 @@ class EdieLogic:
         self._edges = np.linspace(x0, x1, cfg.n_cells + 1) if cfg.cell_m is None else \
             np.minimum(x0 + cfg.cell_m * np.arange(cfg.n_cells + 1), x1)
         self._win_ns = int(round(cfg.window_s * _NS))
-        self._edge_list = [float(e) for e in self._edges]
-
-    def _cell(self, x: float) -> int:
-        return min(bisect.bisect_right(self._edge_list, x) - 1, len(self._edge_list) - 2)
 
     def snapshot(self) -> EdieState:
         import copy
 
         return copy.deepcopy(self.st)
 
-    def _add(self, win: int, d: int, lane: int, cell: int, dist_m: float, dt_s: float, vid: int) -> None:
-        for ln in (lane, 0) if lane else (0,):
-            self.st.groups.add((d, ln))
-            key = (win, d, ln, cell)
-            s = self.st.sums.get(key)
-            if s is None:
-                s = self.st.sums[key] = [0.0, 0.0]
-                self.st.ids[key] = set()
-            s[0] += dist_m
-            s[1] += dt_s
-            self.st.ids[key].add(vid)
+    def _lanes(self, top: int) -> None:
+        """Room in the sums for lanes up to ``top``."""
+        st = self.st
+        n = st.seen.shape[1]
+        if top < n:
+            return
+        m = max(2 * n, top + 1)
+        st.seen = np.concatenate([st.seen, np.zeros((2, m - n), bool)], 1)
+        for w, a in st.sums.items():
+            st.sums[w] = np.concatenate([a, np.zeros((2, m - n) + a.shape[2:])], 1)
 
-    def _segment(self, vid: int, ta: int, xa: float, tb: int, xb: float, d: int, lane: int) -> None:
-        """Split one straight segment at cell and window borders and add each piece."""
+    def _window(self, win: int) -> np.ndarray:
+        a = self.st.sums.get(win)
+        if a is None:
+            a = self.st.sums[win] = np.zeros((2, self.st.seen.shape[1], len(self._edges) - 1, 2))
+        return a
+
+    def _split(self, ta, xa, tb, xb, wa, wb):
+        """Segments crossing a cell or window border, cut there: (segment index, window, cell,
+        distance, time) of every piece inside the road stretch, in segment then time order."""
         o, wn, edges = self.st.origin_ns, self._win_ns, self._edges
+        n = len(ta)
+        dx = xb - xa
+        span = (tb - ta).astype(float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ue = (edges[None, :] - xa[:, None]) / dx[:, None]           # where each cell edge is crossed
+            k = np.arange(int((wb - wa).max()))
+            uw = (o + (wa[:, None] + 1 + k[None, :]) * wn - ta[:, None]) / span[:, None]  # window borders
+        uw[k[None, :] >= (wb - wa)[:, None]] = np.nan
+        U = np.concatenate([np.zeros((n, 1)), np.ones((n, 1)), ue, uw], 1)
+        U[~((U > 0) & (U < 1))] = 1.0  # not inside the segment: a piece of length zero, dropped
+        U[:, 0] = 0.0
+        U.sort(axis=1)
+        u0, u1 = U[:, :-1], U[:, 1:]
+        um = 0.5 * (u0 + u1)
+        xm = xa[:, None] + um * dx[:, None]
+        tm = ta[:, None] + um * span[:, None]
         lo, hi = edges[0], edges[-1]
-        wa, wb = (ta - o) // wn, (tb - o) // wn
-        if wa == wb and lo <= xa < hi and lo <= xb < hi:
-            ca = self._cell(xa)
-            if ca == self._cell(xb):  # the usual case: one cell, one window
-                self._add(int(wa), d, lane, ca, abs(xb - xa), (tb - ta) / _NS, vid)
-                return
-        # break points as fractions of the segment
-        us = [0.0, 1.0]
-        if xb != xa:
-            for e in edges:
-                u = (e - xa) / (xb - xa)
-                if 0 < u < 1:
-                    us.append(u)
-        for w in range(wa + 1, wb + 1):
-            u = (o + w * wn - ta) / (tb - ta)
-            if 0 < u < 1:
-                us.append(u)
-        us.sort()
-        for u0, u1 in zip(us[:-1], us[1:]):
-            if u1 <= u0:
-                continue
-            um = 0.5 * (u0 + u1)
-            xm = xa + um * (xb - xa)
-            if not lo <= xm < hi:
-                continue
-            tm = ta + um * (tb - ta)
-            cell = self._cell(xm)
-            win = int((tm - o) // wn)
-            self._add(win, d, lane, cell, abs(xb - xa) * (u1 - u0), (tb - ta) * (u1 - u0) / _NS, vid)
+        keep = (u1 > u0) & (xm >= lo) & (xm < hi)
+        seg, j = np.nonzero(keep)
+        cell = np.minimum(np.searchsorted(edges, xm[seg, j], "right") - 1, len(edges) - 2)
+        win = ((tm[seg, j] - o) // wn).astype(np.int64)
+        du = u1[seg, j] - u0[seg, j]
+        return seg, win, cell, np.abs(dx[seg]) * du, span[seg] * du / _NS
 
-    def _segments(self, t: int, vids: list, prev: list, xb: np.ndarray) -> None:
-        """The segments from each vehicle's last sample to now: those inside one cell and one window
-        (nearly all) summed per (window, direction, lane, cell) at once, the others split piece by piece."""
-        o, wn, edges = self.st.origin_ns, self._win_ns, self._edges
-        ta = np.array([p[0] for p in prev], np.int64)
-        xa = np.array([p[1] for p in prev])
-        d = np.array([p[2] for p in prev], np.int64)
-        lane = np.array([p[3] for p in prev], np.int64)
+    def _segments(self, t: int, rows: np.ndarray, xb: np.ndarray) -> None:
+        """The segments from the last samples (``rows`` of the state's arrays) to now, cut at cell and
+        window borders, summed per (window, direction, lane, cell): every piece in lane 0 (all
+        lanes) and, where known, in its own lane. Those inside one cell and one window (nearly
+        all) are one piece each; a vehicle joins a window key's set of vehicles when its key
+        changes."""
+        st = self.st
+        o, wn, edges = st.origin_ns, self._win_ns, self._edges
+        ta, xa, d, lane = st.last_t[rows], st.last_x[rows], st.last_d[rows], st.last_lane[rows]
         wa = (ta - o) // wn
-        wb = (t - o) // wn
+        wb = np.full(len(ta), (t - o) // wn)
         nc = len(edges) - 1
         ca = np.minimum(np.searchsorted(edges, xa, "right") - 1, nc - 1)
         cb = np.minimum(np.searchsorted(edges, xb, "right") - 1, nc - 1)
         lo, hi = edges[0], edges[-1]
         simple = (wa == wb) & (ca == cb) & (xa >= lo) & (xa < hi) & (xb >= lo) & (xb < hi)
-        for i in np.nonzero(~simple)[0].tolist():
-            self._segment(vids[i], int(ta[i]), float(xa[i]), t, float(xb[i]), int(d[i]), int(lane[i]))
         s = np.nonzero(simple)[0]
-        if not len(s):
+        seg, w, c = s, wa[s], ca[s]
+        dist, dt = np.abs(xb[s] - xa[s]), (t - ta[s]) / _NS
+        cut = np.nonzero(~simple)[0]
+        if len(cut):
+            tb = np.full(len(cut), t, np.int64)
+            sg, w2, c2, dist2, dt2 = self._split(ta[cut], xa[cut], tb, xb[cut], wa[cut], wb[cut])
+            seg, w, c = np.concatenate([seg, cut[sg]]), np.concatenate([w, w2]), np.concatenate([c, c2])
+            dist, dt = np.concatenate([dist, dist2]), np.concatenate([dt, dt2])
+        if not len(seg):
             return
-        dist = np.abs(xb[s] - xa[s])
-        dt = (t - ta[s]) / _NS
-        vid_s = np.array(vids, np.int64)[s]
-        w, dd, ll, cc = wa[s], d[s], lane[s], ca[s]
-        with_lane = ll != 0  # every piece counts in lane 0 (all lanes) and, where known, in its own lane
-        W = np.concatenate([w, w[with_lane]]); D = np.concatenate([dd, dd[with_lane]])
-        Ln = np.concatenate([np.zeros_like(ll), ll[with_lane]]); C = np.concatenate([cc, cc[with_lane]])
-        dist = np.concatenate([dist, dist[with_lane]]); dt = np.concatenate([dt, dt[with_lane]])
-        V = np.concatenate([vid_s, vid_s[with_lane]])
-        # group by (window, direction, lane, cell): a stable sort keeps each group's pieces in input order
-        order = np.lexsort((C, Ln, D, W))
-        keys = np.stack([W, D, Ln, C], 1)[order]
-        starts = np.nonzero(np.r_[True, (keys[1:] != keys[:-1]).any(1)])[0]
-        ends = np.r_[starts[1:], len(order)]
-        sd = np.add.reduceat(dist[order], starts)
-        sdt = np.add.reduceat(dt[order], starts)
-        V = V[order]
-        for j, key in enumerate(map(tuple, keys[starts].tolist())):
-            self.st.groups.add((key[1], key[2]))
-            acc = self.st.sums.get(key)
-            if acc is None:
-                acc = self.st.sums[key] = [0.0, 0.0]
-                self.st.ids[key] = set()
-            acc[0] += float(sd[j])
-            acc[1] += float(sdt[j])
-            self.st.ids[key].update(V[starts[j]:ends[j]].tolist())
+        di, ll = _di(d[seg]), lane[seg]
+        self._lanes(int(ll.max()))
+        nl = st.seen.shape[1]
+        st.seen[di, 0] = True
+        st.seen[di, ll] = True
+        size = 2 * nl * nc
+        own = ll != 0
+        for win in np.unique(w).tolist():  # one window, or two at a border
+            m = w == win
+            idx = np.concatenate([(di[m] * nl) * nc + c[m], ((di[m] * nl + ll[m]) * nc + c[m])[own[m]]])
+            acc = self._window(win).reshape(size, 2)
+            acc[:, 0] += np.bincount(idx, np.concatenate([dist[m], dist[m][own[m]]]), size)
+            acc[:, 1] += np.bincount(idx, np.concatenate([dt[m], dt[m][own[m]]]), size)
+        # the vehicles per key, where a piece's key differs from its vehicle's last counted one
+        r = rows[seg]
+        key = np.stack([w, c, ll, d[seg]], 1)
+        new = (st.last_key[r] != key).any(1)
+        new[len(s):] = True  # pieces of cut segments: a few, always counted (the sets ignore repeats)
+        vids = st.last_id[r]
+        for i in np.nonzero(new)[0].tolist():
+            vid, win, dd, ln, cc = int(vids[i]), int(w[i]), int(d[seg[i]]), int(ll[i]), int(c[i])
+            st.ids.setdefault((win, dd, 0, cc), set()).add(vid)
+            if ln:
+                st.ids.setdefault((win, dd, ln, cc), set()).add(vid)
+        # each vehicle's last piece (pieces of a cut segment are in time order) is its key now
+        _, from_end = np.unique(r[::-1], return_index=True)
+        last = len(r) - 1 - from_end
+        st.last_key[r[last]] = key[last]
 
     def on_item(self, item: VehicleSamples) -> list:
         st, cfg = self.st, self.cfg
@@ -201,18 +215,39 @@ class EdieLogic:
             st.origin_ns = cfg.origin_ns if cfg.origin_ns is not None else t
             st.first_ns = t
         gap_ns = int(round(cfg.max_gap_s * _NS))
-        ids, xs = item.id.tolist(), item.x_m.tolist()
-        prev = [st.last.get(v) for v in ids]
-        k = [i for i, p in enumerate(prev) if p is not None and 0 < t - p[0] <= gap_ns]
-        if k:
-            self._segments(t, [ids[i] for i in k], [prev[i] for i in k], np.array([xs[i] for i in k]))
-        for vid, x, d, lane in zip(ids, xs, item.direction.tolist(), item.lane.tolist()):
-            st.last[vid] = (t, x, d, lane)
+        ids = np.asarray(item.id, np.int64)
+        pos = np.searchsorted(st.last_id, ids)
+        known = pos < len(st.last_id)
+        known[known] = st.last_id[pos[known]] == ids[known]
+        rows = pos[known]
+        bridge = (t - st.last_t[rows] > 0) & (t - st.last_t[rows] <= gap_ns)
+        if bridge.any():
+            self._segments(t, rows[bridge], np.asarray(item.x_m, float)[known][bridge])
+        # this sample becomes each vehicle's last; new vehicles inserted in id order
+        st.last_t[rows] = t
+        st.last_x[rows] = item.x_m[known]
+        st.last_d[rows] = item.direction[known]
+        st.last_lane[rows] = item.lane[known]
+        if not known.all():
+            new = ~known
+            k = int(new.sum())
+            cat = lambda a, v: np.concatenate([a, v])  # noqa: E731
+            st.last_id, st.last_t = cat(st.last_id, ids[new]), cat(st.last_t, np.full(k, t, np.int64))
+            st.last_x, st.last_d = cat(st.last_x, np.asarray(item.x_m, float)[new]), cat(st.last_d, item.direction[new])
+            st.last_lane = cat(st.last_lane, item.lane[new])
+            st.last_key = cat(st.last_key, np.full((k, 4), np.iinfo(np.int64).min, np.int64))
+            self._keep(np.argsort(st.last_id, kind="stable"))
         st.watermark_ns = t
-        # evict vehicles not seen for longer than the gap, in sorted order (determinism)
-        for vid in sorted(k for k, v in st.last.items() if t - v[0] > gap_ns):
-            del st.last[vid]
+        # forget vehicles not seen for longer than the gap
+        stale = t - st.last_t > gap_ns
+        if stale.any():
+            self._keep(~stale)
         return self._emit(complete_before=t - gap_ns)
+
+    def _keep(self, sel) -> None:
+        st = self.st
+        for f in ("last_id", "last_t", "last_x", "last_d", "last_lane", "last_key"):
+            setattr(st, f, getattr(st, f)[sel])
 
     def _emit(self, complete_before: int | None) -> list:
         """Rows of every window that can no longer change, empty ones included (zero flow)."""
@@ -228,8 +263,9 @@ class EdieLogic:
         cols: dict[str, list] = {c: [] for c in (
             "direction", "lane", "x0_m", "x1_m", "t0_ns", "t1_ns", "duration_s", "length_m", "vehicles",
             "distance_veh_m", "time_veh_s", "flow_vph", "density_vpkm", "speed_kmh", "complete")}
-        groups = sorted(st.groups, key=lambda g: (-g[0], g[1]))
+        groups = [(d, lane) for d in (1, -1) for lane in np.nonzero(st.seen[_di(d)])[0].tolist()]
         for win in range(st.next_win, last_win + 1):
+            sums = st.sums.pop(win, None)
             t0 = st.origin_ns + win * wn
             t1 = t0 + wn
             t0e, t1e = max(t0, st.first_ns), min(t1, st.watermark_ns)
@@ -237,7 +273,7 @@ class EdieLogic:
             for d, lane in groups:
                 for cell in range(len(self._edges) - 1):
                     key = (win, d, lane, cell)
-                    dist, tsum = st.sums.pop(key, (0.0, 0.0))
+                    dist, tsum = (0.0, 0.0) if sums is None else sums[_di(d), lane, cell].tolist()
                     nveh = len(st.ids.pop(key, ()))
                     x0, x1 = float(self._edges[cell]), float(self._edges[cell + 1])
                     L = x1 - x0
@@ -259,10 +295,10 @@ class EdieLogic:
                     cols["complete"].append(t0e == t0 and t1e == t1)
         st.next_win = last_win + 1
         # sums of windows before next_win can only come from late samples: drop them
-        for key in [k for k in st.sums if k[0] < st.next_win]:
-            st.late_pieces += 1
-            st.sums.pop(key)
-            st.ids.pop(key, None)
+        for win in [w for w in st.sums if w < st.next_win]:
+            st.late_pieces += int(np.count_nonzero(st.sums.pop(win)[..., 1]))
+        for key in [k for k in st.ids if k[0] < st.next_win]:
+            st.ids.pop(key)
         if not cols["direction"]:
             return []
         cols["direction"] = np.array(cols["direction"], np.int8)

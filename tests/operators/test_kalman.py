@@ -91,3 +91,44 @@ def test_a_flickering_detection_does_not_linger_but_a_long_track_coasts_fully():
     # a vehicle followed for 3 s, then hidden for 2 s: coasts through and keeps its id
     tr = drive(Config(coast_per_hit_s=0.1, max_coast_s=2.5), straight(speed=10.0, n=60, hide=set(range(30, 50))))
     assert all(t.id.tolist() == [1] for t in tr[3:])
+
+
+def _with_part(d, part_m=(2.5, 1.6), offset_m=-0.9):
+    """A detection of part of each vehicle as well (a truck's rear found besides the whole)."""
+    c = d.ctx
+    g = c.ref_to_ground(0.5 * (d.xyxy_ref[:, :2] + d.xyxy_ref[:, 2:])) + [offset_m, 0.0]
+    half = np.array(part_m) / c.gsd_ref_m / 2
+    ref = c.ground_to_ref(g)
+    part = np.concatenate([ref - half, ref + half], 1)
+    box = np.concatenate([d.xyxy_ref, part])
+    return type(d)(ctx=c, xyxy=box, xyxy_ref=box, score=np.ones(len(box)), cls=np.zeros(len(box)))
+
+
+def test_a_vehicle_found_twice_is_one_track():
+    tr = drive(Config(), [_with_part(d) for d in straight()])
+    assert all(t.id.tolist() == [1] for t in tr[3:])
+    # without the rule both boxes become tracks
+    tr = drive(Config(dup_overlap=1.01), [_with_part(d) for d in straight()])
+    assert len(tr[-1]) == 2
+
+
+
+def _split(d, gap_m=1.6, gsd=0.1):
+    """Each vehicle seen as its two ends, with a gantry's width hidden in the middle."""
+    c = d.ctx
+    boxes = []
+    for x0, y0, x1, y1 in d.xyxy_ref:
+        mid = 0.5 * (x0 + x1)
+        half_gap = gap_m / gsd / 2
+        boxes += [[x0, y0, mid - half_gap, y1], [mid + half_gap, y0, x1, y1]]
+    box = np.array(boxes, float).reshape(-1, 4)
+    return type(d)(ctx=c, xyxy=box, xyxy_ref=box, score=np.ones(len(box)), cls=np.zeros(len(box)))
+
+
+def test_a_vehicle_cut_in_two_by_a_gantry_keeps_its_track_and_length():
+    frames = [_split(d) if 15 <= k < 30 else d for k, d in enumerate(straight(speed=5.0))]
+    tr = drive(Config(), frames)
+    assert all(t.id.tolist() == [1] for t in tr[3:])
+    length_px = tr[29].xyxy[0, 2] - tr[29].xyxy[0, 0]
+    assert length_px > 0.85 * 45  # the union of its parts, not one part (4.5 m at 0.1 m/px)
+    assert tr[29].vx_mps[0] == pytest.approx(5.0, abs=0.3)
