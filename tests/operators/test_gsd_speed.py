@@ -104,3 +104,19 @@ def test_lanes_are_inferred_from_the_trajectories():
     assert got[10] == got[11] == 1 and got[20] == 2 and got[30] == 3
     first = [o for o in out if isinstance(o, Tracks)][0]
     assert set(first.lane.tolist()) == {0}  # unknown until enough samples
+
+
+def test_state_follows_the_vehicles_in_view_not_the_flight():
+    """Vehicles come and go for 10 min: the arrays stay the size of the traffic in view and the window."""
+    logic = Config().build(None)
+    shapes = []
+    for k in range(6000):  # 10 min at 10 fps, 10 vehicles in view, each for 5 s
+        t = k / 10
+        ids = [k // 5 - j * 5 for j in range(10)]
+        ids = [i for i in ids if i >= 0]
+        xs = [(t - i / 2) * 20.0 for i in ids]
+        logic.on_item(tracks(t, ids, xs, [0.0] * len(ids)))
+        if k % 600 == 599:
+            shapes.append(logic.st.x.shape)
+    assert shapes[-1] == shapes[0] and shapes[0][0] <= 64 and shapes[0][1] <= 64
+    assert len(logic.st.slot_of) <= 60  # seen within evict_s
