@@ -101,11 +101,14 @@ def tracking_only(n_vehicles: int = 100, n_frames: int = 600) -> tuple[float, fl
     from schemas.messages import Detections, FrameContext, Tracks
 
     rng = np.random.default_rng(0)
-    lanes = np.repeat(np.arange(6), n_vehicles // 6 + 1)[:n_vehicles]
+    lanes = np.arange(n_vehicles) % 6
     y = (lanes - 2.5) * 3.6
     d = np.where(lanes < 3, 1, -1)
-    x0 = rng.uniform(-100, 100, n_vehicles)
-    v = rng.uniform(15, 35, n_vehicles) * d
+    # evenly spaced in each lane (about 12 m apart for 100 vehicles), one speed per lane: no two overlap
+    slot = np.arange(n_vehicles) // 6
+    per_lane = -(-n_vehicles // 6)
+    x0 = -100 + (slot + 0.5) * 200 / per_lane + rng.uniform(-2, 2, n_vehicles)
+    v = rng.uniform(15, 35, 6)[lanes] * d
     k = kalman.Config().build(None)
     g = gsd_speed.Config().build(None)
     w = window_stats.Config(x_range_m=(-100.0, 100.0), cell_m=50.0).build(None)

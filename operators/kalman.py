@@ -135,29 +135,25 @@ class Logic:
         none = np.zeros(0, np.int64)
         if not len(ud) or not len(m1):
             return meas, ud, none
-        box_t = pred_box[m1[:, 0]]
-        ii, jj = overlapping_pairs(box_t, dref[ud])
-        if not len(ii):
-            return meas, ud, none
-        a, b = box_t[ii], dref[ud][jj]
-        w = np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0])
-        h = np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1])
-        inside = np.clip(w, 0, None) * np.clip(h, 0, None) / np.maximum(np.prod(b[:, 2:] - b[:, :2], 1), 1e-9)
-        sel = inside > cfg.part_inside
-        if not sel.any():
-            return meas, ud, none
+        # matched tracks x unmatched detections (few): the share of each detection inside each box
+        bt, bd = pred_box[m1[:, 0]], dref[ud]
+        w = np.minimum(bt[:, None, 2], bd[None, :, 2]) - np.maximum(bt[:, None, 0], bd[None, :, 0])
+        h = np.minimum(bt[:, None, 3], bd[None, :, 3]) - np.maximum(bt[:, None, 1], bd[None, :, 1])
+        inside = np.clip(w, 0, None) * np.clip(h, 0, None) / np.maximum(np.prod(bd[:, 2:] - bd[:, :2], 1), 1e-9)
         # each part to the one track it lies deepest in (ties: the first match)
-        ii, jj, inside = ii[sel], jj[sel], inside[sel]
-        order = np.lexsort((ii, -inside, jj))
-        jj_s, first = np.unique(jj[order], return_index=True)
-        rows = ii[order][first]
+        rows = inside.argmax(0)
+        jj_s = np.nonzero(inside[rows, np.arange(len(ud))] > cfg.part_inside)[0]
+        if not len(jj_s):
+            return meas, ud, none
+        rows = rows[jj_s]
         meas = meas.copy()
-        np.minimum.at(meas[:, 0], rows, dref[ud][jj_s, 0])
-        np.minimum.at(meas[:, 1], rows, dref[ud][jj_s, 1])
-        np.maximum.at(meas[:, 2], rows, dref[ud][jj_s, 2])
-        np.maximum.at(meas[:, 3], rows, dref[ud][jj_s, 3])
-        used = ud[jj_s]
-        return meas, ud[~np.isin(ud, used)], used
+        np.minimum.at(meas[:, 0], rows, bd[jj_s, 0])
+        np.minimum.at(meas[:, 1], rows, bd[jj_s, 1])
+        np.maximum.at(meas[:, 2], rows, bd[jj_s, 2])
+        np.maximum.at(meas[:, 3], rows, bd[jj_s, 3])
+        left = np.ones(len(ud), bool)
+        left[jj_s] = False
+        return meas, ud[left], ud[jj_s]
 
     def _duplicates(self, c_ref: np.ndarray, measured: np.ndarray) -> np.ndarray:
         """Tracks on the same vehicle as another (their boxes overlap by more than ``dup_overlap`` of

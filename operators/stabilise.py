@@ -36,7 +36,7 @@ class Config:
     previous transform; ``max_features``: ORB features of the fallback."""
 
     proc_width: int = 480
-    corners: int = 300
+    corners: int = 200
     lk_window: int = 9
     lk_levels: int = 1
     max_patch_err: float = 6.0
@@ -86,6 +86,7 @@ class Logic:
         self.cfg, self.st = cfg, st
         self._orb = cv2.ORB_create(nfeatures=cfg.max_features, fastThreshold=20)
         self._bf = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True)
+        self._scale: dict = {}  # frame shape -> (S, S^-1) of its shrinking
 
     def snapshot(self) -> State:
         s = self.st
@@ -100,6 +101,9 @@ class Logic:
         fr = gf.frame
         luma = fr.luma if fr.luma is not None else cv2.cvtColor(fr.image, cv2.COLOR_BGR2GRAY)
         gray, S = shrink(luma, cfg.proc_width)
+        if luma.shape not in self._scale:
+            self._scale[luma.shape] = (S, np.linalg.inv(S))
+        S, S_inv = self._scale[luma.shape]
         if st.ref_gray is None:
             kps, st.ref_desc = self._orb.detectAndCompute(gray, None)
             st.ref_pts = np.array([k.pt for k in kps], np.float32).reshape(-1, 2)
@@ -111,11 +115,11 @@ class Logic:
             ctx = replace(gf.ctx, A_ref=st.last_A.copy(), reg_ok=True, reg_inliers=len(st.ref_corners),
                           gsd_ref_m=st.gsd_ref_m)
             return [GeoFrame(gf.frame, ctx)]
-        A, inliers, ok = self._lk(gray, st.last_A, S)
+        A, inliers, ok = self._lk(gray, st.last_A, S, S_inv)
         if not ok:
-            A, inliers, ok = self._orb_ransac(gray, S)
+            A, inliers, ok = self._orb_ransac(gray, S, S_inv)
             if ok:
-                A2, inl2, ok2 = self._lk(gray, A, S)
+                A2, inl2, ok2 = self._lk(gray, A, S, S_inv)
                 if ok2:
                     A, inliers = A2, inl2
         if ok:
@@ -123,13 +127,13 @@ class Logic:
         ctx = replace(gf.ctx, A_ref=st.last_A.copy(), reg_ok=ok, reg_inliers=inliers, gsd_ref_m=st.gsd_ref_m)
         return [GeoFrame(gf.frame, ctx)]
 
-    def _lk(self, gray, A0, S):
+    def _lk(self, gray, A0, S, S_inv):
         """Follow the reference corners into this frame from A0's guess; (A, inliers, ok)."""
         cfg, st = self.cfg, self.st
         ref = st.ref_corners
         if ref is None or len(ref) < cfg.min_inliers:
             return None, 0, False
-        A_proc = (S @ np.vstack([A0, [0, 0, 1]]) @ np.linalg.inv(S))[:2]
+        A_proc = (S @ np.vstack([A0, [0, 0, 1]]) @ S_inv)[:2]
         inv = cv2.invertAffineTransform(A_proc)
         guess = (ref @ inv[:, :2].T + inv[:, 2]).astype(np.float32)
         win = (cfg.lk_window, cfg.lk_window)
@@ -148,10 +152,10 @@ class Logic:
                                              maxIters=1000, confidence=0.999, refineIters=10)
         if M is None or int(inl.sum()) < cfg.min_inliers:
             return None, 0, False
-        A = (np.linalg.inv(S) @ np.vstack([M, [0, 0, 1]]) @ S)[:2]
+        A = (S_inv @ np.vstack([M, [0, 0, 1]]) @ S)[:2]
         return A, int(inl.sum()), True
 
-    def _orb_ransac(self, gray, S):
+    def _orb_ransac(self, gray, S, S_inv):
         cfg, st = self.cfg, self.st
         kps, desc = self._orb.detectAndCompute(gray, None)
         pts = np.array([k.pt for k in kps], np.float32).reshape(-1, 2)
@@ -166,6 +170,6 @@ class Logic:
                 if M is not None:
                     inliers = int(inl.sum())
                     if inliers >= cfg.min_inliers:
-                        A = (np.linalg.inv(S) @ np.vstack([M, [0, 0, 1]]) @ S)[:2]
+                        A = (S_inv @ np.vstack([M, [0, 0, 1]]) @ S)[:2]
                         ok = True
         return A, inliers, ok

@@ -186,8 +186,10 @@ class EdieLogic:
         st.seen[di, ll] = True
         size = 2 * nl * nc
         own = ll != 0
-        for win in np.unique(w).tolist():  # one window, or two at a border
+        for win in range(int(w.min()), int(w.max()) + 1):  # one window, or two at a border
             m = w == win
+            if not m.any():
+                continue
             idx = np.concatenate([(di[m] * nl) * nc + c[m], ((di[m] * nl + ll[m]) * nc + c[m])[own[m]]])
             acc = self._window(win).reshape(size, 2)
             acc[:, 0] += np.bincount(idx, np.concatenate([dist[m], dist[m][own[m]]]), size)
@@ -203,9 +205,8 @@ class EdieLogic:
             st.ids.setdefault((win, dd, 0, cc), set()).add(vid)
             if ln:
                 st.ids.setdefault((win, dd, ln, cc), set()).add(vid)
-        # each vehicle's last piece (pieces of a cut segment are in time order) is its key now
-        _, from_end = np.unique(r[::-1], return_index=True)
-        last = len(r) - 1 - from_end
+        # each vehicle's last piece is its key now (a segment's pieces are consecutive, in time order)
+        last = np.r_[seg[1:] != seg[:-1], True]
         st.last_key[r[last]] = key[last]
 
     def on_item(self, item: VehicleSamples) -> list:
@@ -326,7 +327,9 @@ class CountConfig:
 
 @dataclass
 class CountState:
-    last: dict[int, tuple[int, float]] = field(default_factory=dict)   # id -> (t_ns, x)
+    last_id: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # sorted; each vehicle's last sample
+    last_t: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    last_x: np.ndarray = field(default_factory=lambda: np.zeros(0))
     crossed: dict[int, set] = field(default_factory=dict)              # id -> lines already counted
 
 
@@ -348,20 +351,23 @@ class CountLogic:
         t = int(item.t_ns)
         gap = int(cfg.max_gap_s * 1e9)
         rows = {"t_ns": [], "id": [], "line": [], "line_x_m": [], "direction": [], "event": []}
-        ids, xs, ds = item.id.tolist(), item.x_m.tolist(), item.direction.tolist()
-        prev = [st.last.get(v) for v in ids]
-        for vid, x in zip(ids, xs):
-            st.last[vid] = (t, x)
-        k = [i for i, p in enumerate(prev) if p is not None and 0 < t - p[0] <= gap and xs[i] != p[1]]
-        if k:
-            x0s = np.array([prev[i][1] for i in k])
-            x1s = np.array([xs[i] for i in k])
+        ids, xs = np.asarray(item.id, np.int64), np.asarray(item.x_m, float)
+        pos = np.searchsorted(st.last_id, ids)
+        known = pos < len(st.last_id)
+        known[known] = st.last_id[pos[known]] == ids[known]
+        p = pos[known]
+        t0s, x0s = st.last_t[p], st.last_x[p]
+        i_known = np.nonzero(known)[0]
+        ok = (t - t0s > 0) & (t - t0s <= gap) & (xs[known] != x0s)
+        k, t0s, x0s = i_known[ok], t0s[ok], x0s[ok]
+        if len(k):
+            x1s = xs[k]
             lo, hi = np.minimum(x0s, x1s), np.maximum(x0s, x1s)
             hit = (lines[None, :] > lo[:, None]) & (lines[None, :] <= hi[:, None])
             for r, kk in zip(*np.nonzero(hit)):  # row-major: vehicles in input order, lines ascending
-                i = k[r]
-                vid, x, d = ids[i], xs[i], ds[i]
-                t0, x0 = prev[i]
+                i = int(k[r])
+                vid, x, d = int(ids[i]), float(xs[i]), int(item.direction[i])
+                t0, x0 = int(t0s[r]), float(x0s[r])
                 kk = int(kk)
                 done = st.crossed.setdefault(vid, set())
                 if kk in done:
@@ -375,9 +381,21 @@ class CountLogic:
                 rows["line_x_m"].append(float(lines[kk]))
                 rows["direction"].append(d)
                 rows["event"].append("inflow" if kk == first else "outflow" if kk == last else "pass")
-        for vid in sorted(k for k, v in st.last.items() if t - v[0] > gap):
-            del st.last[vid]
-            st.crossed.pop(vid, None)
+        # this sample becomes each vehicle's last
+        st.last_t[p], st.last_x[p] = t, xs[known]
+        if not known.all():
+            new = ~known
+            st.last_id = np.concatenate([st.last_id, ids[new]])
+            st.last_t = np.concatenate([st.last_t, np.full(int(new.sum()), t, np.int64)])
+            st.last_x = np.concatenate([st.last_x, xs[new]])
+            o = np.argsort(st.last_id, kind="stable")
+            st.last_id, st.last_t, st.last_x = st.last_id[o], st.last_t[o], st.last_x[o]
+        stale = t - st.last_t > gap
+        if stale.any():
+            for vid in st.last_id[stale].tolist():
+                st.crossed.pop(vid, None)
+            keep = ~stale
+            st.last_id, st.last_t, st.last_x = st.last_id[keep], st.last_t[keep], st.last_x[keep]
         if not rows["t_ns"]:
             return []
         rows["direction"] = np.array(rows["direction"], np.int8)
