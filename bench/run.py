@@ -32,16 +32,37 @@ def make_log() -> Path:
     return LOG
 
 
-def _timed_chain(upto: str):
-    """The pipeline's chain cut after ``upto``, each step timed."""
+def _truth_detector():
+    """A stand-in for the CNN that costs nothing: each frame's visible truth boxes as its detections."""
+    from harpy.evaluate import load_truth
+    from schemas.messages import Detections
+
+    truth = load_truth(LOG)
+
+    def detect(gf):
+        tf, ctx = truth[gf.ctx.t_ns], gf.ctx
+        box = tf.box_px[tf.visible >= 0.5]
+        corners = np.stack([box[:, [0, 1]], box[:, [2, 1]], box[:, [2, 3]], box[:, [0, 3]]], 1).reshape(-1, 2)
+        ref = (corners @ ctx.A_ref[:, :2].T + ctx.A_ref[:, 2]).reshape(-1, 4, 2)
+        ref_box = np.concatenate([ref.min(1), ref.max(1)], 1)
+        return [gf, Detections(ctx=ctx, xyxy=box, xyxy_ref=ref_box, score=np.ones(len(box)), cls=np.zeros(len(box)))]
+    return detect
+
+
+def _timed_chain(upto: str, truth_boxes: bool = False):
+    """The pipeline's chain cut after ``upto``, each step timed; with ``truth_boxes`` the detector is
+    the truth's boxes (what the chain costs without the CNN sharing the caches and cores)."""
     from harpy.pipeline import RunConfig, chain, preflight, x_range
     from streams.reader import LogReader
+    from streams.runtime import Step
 
     cfg = RunConfig(fd=False)
     reader = LogReader(LOG)
     steps = chain(cfg, x_range(preflight(reader, None, cfg), cfg))
     names = [s.name for s in steps]
     steps = steps[: names.index(upto) + 1] if upto != "decode" else []
+    if truth_boxes:
+        steps = [Step("detect", s.accepts, fn=_truth_detector()) if s.name == "detect" else s for s in steps]
     times = {s.name: 0.0 for s in steps}
 
     class Timed:
@@ -63,10 +84,10 @@ def _timed_chain(upto: str):
     return reader, steps, times, Timed
 
 
-def stage_process(upto: str) -> dict:
+def stage_process(upto: str, truth_boxes: bool = False) -> dict:
     from streams.runtime import Runtime
 
-    reader, steps, times, Timed = _timed_chain(upto)
+    reader, steps, times, Timed = _timed_chain(upto, truth_boxes)
     rt = Runtime(steps, lambda item: None)
     rt._logic = [Timed(s.name, lg) if lg is not None else None for s, lg in zip(steps, rt._logic)]
     for i, s in enumerate(steps):
@@ -177,12 +198,13 @@ def detector_speed(seconds: float = 2.0) -> list[tuple[str, float, int]]:
 
 def main() -> int:
     if len(sys.argv) > 2 and sys.argv[1] == "--stage":
-        print(json.dumps(stage_process(sys.argv[2])))
+        print(json.dumps(stage_process(sys.argv[2], truth_boxes="--truth-boxes" in sys.argv)))
         return 0
     make_log()
     results = {}
-    for stage in ("decode", "stabilise", "detect", "window_stats"):
-        r = subprocess.run([sys.executable, "-m", "bench.run", "--stage", stage], capture_output=True, text=True, check=True)
+    for stage in ("decode", "stabilise", "detect", "window_stats", "window_stats --truth-boxes"):
+        r = subprocess.run([sys.executable, "-m", "bench.run", "--stage", *stage.split()], capture_output=True, text=True,
+                           check=True)
         results[stage] = json.loads(r.stdout.strip().splitlines()[-1])
     dec = results["decode"]
     full = results["window_stats"]
@@ -208,6 +230,11 @@ def main() -> int:
           "(telemetry, stabilise, kalman, gsd_speed, window_stats)")
     print(f"{'  of it, outputs':<22} {1000 / outs:10.1f} {outs:9.2f} {outs / (1000 / dec_fps):9.2f}   "
           "(rows, JSON and Foxglove annotations)")
+    tb = results["window_stats --truth-boxes"]
+    tb_ms = (sum(tb["step_s"].values()) - tb["step_s"]["detect"]) / tb["frames"] * 1000
+    print(f"{'the same, truth boxes':<22} {1000 / tb_ms:10.1f} {tb_ms:9.2f} {tb_ms / (1000 / dec_fps):9.2f}   "
+          "(the truth's boxes for the CNN's: the chain without the CNN beside it)")
+    print("  " + ", ".join(f"{k} {v / tb['frames'] * 1000:.2f}" for k, v in tb["step_s"].items() if k != "detect") + " ms")
     ms, out_ms = tracking_only()
     print(f"with 100 vehicles in view: tracking + statistics (kalman, gsd_speed, window_stats) {ms:.2f} ms/frame, "
           f"their outputs {out_ms:.2f} ms/frame")

@@ -230,8 +230,9 @@ class Logic:
         inside = (c_fr[:, 0] >= 0) & (c_fr[:, 0] < W) & (c_fr[:, 1] >= 0) & (c_fr[:, 1] < H)
         allowed_ns = np.minimum(cfg.max_coast_s, cfg.coast_per_hit_s * st.hits) * 1e9
         keep = (measured | (st.confirmed & ((t - st.last_meas_ns) <= allowed_ns))) & (inside | measured) & ~dup
-        st.select(keep)
-        measured = measured[keep]
+        if not keep.all():
+            st.select(keep)
+            measured = measured[keep]
         # new tentative tracks
         new = unmatched(len(dref), used)
         if len(new):
