@@ -85,8 +85,20 @@ def _timed_chain(upto: str, truth_boxes: bool = False):
 
 
 def stage_process(upto: str, truth_boxes: bool = False) -> dict:
+    """One chain in this process: wall time, time per step, and the decoder's own time in this run
+    (``decode_s``: the reference the steps are compared with, slowed by the same neighbours)."""
+    from streams import video
     from streams.runtime import Runtime
 
+    decode = [0.0]
+    pictures = video.VideoDecoder.pictures
+
+    def timed_pictures(self, data, t_ns):
+        t = time.perf_counter()
+        out = pictures(self, data, t_ns)
+        decode[0] += time.perf_counter() - t
+        return out
+    video.VideoDecoder.pictures = timed_pictures
     reader, steps, times, Timed = _timed_chain(upto, truth_boxes)
     rt = Runtime(steps, lambda item: None)
     rt._logic = [Timed(s.name, lg) if lg is not None else None for s, lg in zip(steps, rt._logic)]
@@ -103,7 +115,8 @@ def stage_process(upto: str, truth_boxes: bool = False) -> dict:
     t = time.perf_counter()
     rt.run(reader)
     wall = time.perf_counter() - t
-    return {"frames": rt.frames, "wall_s": wall, "step_s": times, "peak_rss_mb": peak_rss_mb()}
+    video.VideoDecoder.pictures = pictures
+    return {"frames": rt.frames, "wall_s": wall, "step_s": times, "decode_s": decode[0], "peak_rss_mb": peak_rss_mb()}
 
 
 def peak_rss_mb() -> float:
@@ -230,6 +243,9 @@ def main() -> int:
           "(telemetry, stabilise, kalman, gsd_speed, window_stats)")
     print(f"{'  of it, outputs':<22} {1000 / outs:10.1f} {outs:9.2f} {outs / (1000 / dec_fps):9.2f}   "
           "(rows, JSON and Foxglove annotations)")
+    in_run = full["decode_s"] / n * 1000
+    print(f"{'  decode in this run':<22} {1000 / in_run:10.1f} {in_run:9.2f} {in_run / (1000 / dec_fps):9.2f}   "
+          f"(beside the CNN; the chain without detect is {no_det / in_run:.2f}x of it)")
     tb = results["window_stats --truth-boxes"]
     tb_ms = (sum(tb["step_s"].values()) - tb["step_s"]["detect"]) / tb["frames"] * 1000
     print(f"{'the same, truth boxes':<22} {1000 / tb_ms:10.1f} {tb_ms:9.2f} {tb_ms / (1000 / dec_fps):9.2f}   "
