@@ -159,7 +159,9 @@ class Logic:
         """Tracks on the same vehicle as another (their boxes overlap by more than ``dup_overlap`` of
         the smaller): a vehicle found twice, or a new track beside the coasting one it should have
         been. The older track (confirmed first, then the lower id) keeps its id, and takes the other's
-        state where only the other was measured this frame. Returns the mask of tracks to drop."""
+        state where only the other was measured this frame, unless the other is established (more
+        than twice ``min_hits``): then the older is a stale coast over another vehicle, and goes.
+        Returns the mask of tracks to drop."""
         st, cfg = self.st, self.cfg
         drop = np.zeros(len(st.id), bool)
         if len(st.id) < 2:
@@ -182,6 +184,11 @@ class Logic:
             # keeper: confirmed first, then the older id
             keep, other = (p, q) if (not st.confirmed[p], st.id[p]) < (not st.confirmed[q], st.id[q]) else (q, p)
             if measured[other] and not measured[keep]:
+                if st.hits[other] > 2 * cfg.min_hits:
+                    # a coasting track drifted onto another vehicle's established track: the coast is stale
+                    drop[keep] = True
+                    continue
+                # a track born on a coasting one: the same vehicle found again, under its old id
                 st.X[keep], st.P[keep], st.wh[keep] = st.X[other], st.P[other], st.wh[other]
                 st.last_meas_ns[keep] = st.last_meas_ns[other]
                 measured[keep] = True

@@ -132,3 +132,18 @@ def test_a_vehicle_cut_in_two_by_a_gantry_keeps_its_track_and_length():
     length_px = tr[29].xyxy[0, 2] - tr[29].xyxy[0, 0]
     assert length_px > 0.85 * 45  # the union of its parts, not one part (4.5 m at 0.1 m/px)
     assert tr[29].vx_mps[0] == pytest.approx(5.0, abs=0.3)
+
+
+def test_a_coast_that_drifts_onto_another_vehicle_does_not_take_its_track():
+    # vehicle A (the older track) drives at 5 m/s and vanishes at x = 0 (under a bridge, say), so its
+    # track coasts on; vehicle B, tracked for 2 s, stands 5 m ahead: the coast reaches it and must
+    # not take its id
+    frames = []
+    for k in range(60):
+        cars = [(-10.0 + 0.5 * k, 0.0)] if k < 20 else []  # A
+        if k >= 3:
+            cars.append((5.0, 0.0))  # B
+        frames.append(dets_at(k * 0.1, cars, index=k))
+    tr = drive(Config(max_coast_s=2.5), frames)
+    b = [int(t.id[np.argmin(np.abs(t.x_m - 5.0))]) for t in tr[6:]]
+    assert set(b) == {2}
