@@ -27,7 +27,7 @@ from schemas.messages import Detections, Tracks
 
 from .associate import associate_distance, associate_iou, overlapping_pairs, unmatched
 
-_FIELDS = ("id", "X", "P", "wh", "hits", "last_meas_ns", "confirmed")
+_FIELDS = ("id", "X", "P", "wh", "hits", "last_meas_ns", "born_ns", "confirmed")
 
 
 @dataclass(frozen=True)
@@ -41,7 +41,9 @@ class Config:
     false detection, confirmed on a few hits, does not linger); ``init_speed_sigma``: prior speed
     uncertainty of a new track, m/s; ``dup_overlap``: two tracks whose boxes overlap by more than this
     share of the smaller are one vehicle (the younger is dropped); ``part_inside``: an unmatched
-    detection with this share inside a matched track's predicted box is part of that vehicle."""
+    detection with this share inside a matched track's predicted box is part of that vehicle;
+    ``established_s``: a track older than this that a coasting one drifts onto keeps its id (the
+    coast goes); a younger one is the coasting vehicle found again, and gives way to it."""
 
     min_iou: float = 0.15
     chi2_gate: float = 16.0
@@ -54,6 +56,7 @@ class Config:
     init_speed_sigma: float = 15.0
     dup_overlap: float = 0.7
     part_inside: float = 0.7
+    established_s: float = 1.0
 
     def build(self, state: "State | None") -> "Logic":
         return Logic(self, state or State())
@@ -67,6 +70,7 @@ class State:
     wh: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))       # box size, reference px
     hits: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     last_meas_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    born_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # log time of the first detection
     confirmed: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     next_id: int = 1
     t_ns: int | None = None
@@ -92,7 +96,7 @@ class Logic:
     def snapshot(self) -> State:
         s = self.st
         return State(s.id.copy(), s.X.copy(), s.P.copy(), s.wh.copy(), s.hits.copy(), s.last_meas_ns.copy(),
-                     s.confirmed.copy(), s.next_id, s.t_ns)
+                     s.born_ns.copy(), s.confirmed.copy(), s.next_id, s.t_ns)
 
     def on_eof(self) -> list:
         return []
@@ -155,12 +159,12 @@ class Logic:
         left[jj_s] = False
         return meas, ud[left], ud[jj_s]
 
-    def _duplicates(self, c_ref: np.ndarray, measured: np.ndarray) -> np.ndarray:
+    def _duplicates(self, c_ref: np.ndarray, measured: np.ndarray, t_ns: int) -> np.ndarray:
         """Tracks on the same vehicle as another (their boxes overlap by more than ``dup_overlap`` of
         the smaller): a vehicle found twice, or a new track beside the coasting one it should have
         been. The older track (confirmed first, then the lower id) keeps its id, and takes the other's
-        state where only the other was measured this frame, unless the other is established (more
-        than twice ``min_hits``): then the older is a stale coast over another vehicle, and goes.
+        state where only the other was measured this frame, unless the other is established (older
+        than ``established_s``): then the older is a stale coast over another vehicle, and goes.
         Returns the mask of tracks to drop."""
         st, cfg = self.st, self.cfg
         drop = np.zeros(len(st.id), bool)
@@ -184,7 +188,7 @@ class Logic:
             # keeper: confirmed first, then the older id
             keep, other = (p, q) if (not st.confirmed[p], st.id[p]) < (not st.confirmed[q], st.id[q]) else (q, p)
             if measured[other] and not measured[keep]:
-                if st.hits[other] > 2 * cfg.min_hits:
+                if t_ns - st.born_ns[other] > cfg.established_s * 1e9:
                     # a coasting track drifted onto another vehicle's established track: the coast is stale
                     drop[keep] = True
                     continue
@@ -228,7 +232,7 @@ class Logic:
         measured = np.zeros(len(st.id), bool)
         measured[ti] = True
         c_ref = ctx.ground_to_ref(st.X[:, :2])
-        dup = self._duplicates(c_ref, measured)
+        dup = self._duplicates(c_ref, measured, t)
         if dup.any():
             c_ref = ctx.ground_to_ref(st.X[:, :2])  # a kept track may have taken its duplicate's state
         # drop: duplicates, tentative tracks that missed, coasts too long, predictions out of the image
@@ -256,6 +260,7 @@ class Logic:
             st.wh = np.concatenate([st.wh, dref[new, 2:] - dref[new, :2]])
             st.hits = np.concatenate([st.hits, np.ones(k, np.int64)])
             st.last_meas_ns = np.concatenate([st.last_meas_ns, np.full(k, t, np.int64)])
+            st.born_ns = np.concatenate([st.born_ns, np.full(k, t, np.int64)])
             st.confirmed = np.concatenate([st.confirmed, np.full(k, cfg.min_hits <= 1)])
             measured = np.concatenate([measured, np.ones(k, bool)])
         out = st.confirmed
