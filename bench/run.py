@@ -42,10 +42,8 @@ def _truth_detector():
     def detect(gf):
         tf, ctx = truth[gf.ctx.t_ns], gf.ctx
         box = tf.box_px[tf.visible >= 0.5]
-        corners = np.stack([box[:, [0, 1]], box[:, [2, 1]], box[:, [2, 3]], box[:, [0, 3]]], 1).reshape(-1, 2)
-        ref = (corners @ ctx.A_ref[:, :2].T + ctx.A_ref[:, 2]).reshape(-1, 4, 2)
-        ref_box = np.concatenate([ref.min(1), ref.max(1)], 1)
-        return [gf, Detections(ctx=ctx, xyxy=box, xyxy_ref=ref_box, score=np.ones(len(box)), cls=np.zeros(len(box)))]
+        return [gf, Detections(ctx=ctx, xyxy=box, xyxy_ref=ctx.boxes_to_ref(box), score=np.ones(len(box)),
+                               cls=np.zeros(len(box)))]
     return detect
 
 

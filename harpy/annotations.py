@@ -86,11 +86,16 @@ _POINT = np.dtype([("tag", "u1"), ("len", "u1"), ("tx", "u1"), ("x", "<f8"), ("t
 assert _POINT.itemsize == 20
 
 
+def _fill_points(p: np.ndarray, x, y) -> None:
+    """Write ``points`` fields of a PointsAnnotation into ``_POINT`` records (any shape)."""
+    p["tag"], p["len"], p["tx"], p["ty"] = _tag(3, _LEN), 18, _tag(1, _F64), _tag(2, _F64)
+    p["x"], p["y"] = x, y
+
+
 def points(xy: np.ndarray) -> bytes:
     """``points`` fields of a PointsAnnotation for (N, 2) coordinates."""
     a = np.empty(len(xy), _POINT)
-    a["tag"], a["len"], a["tx"], a["ty"] = _tag(3, _LEN), 18, _tag(1, _F64), _tag(2, _F64)
-    a["x"], a["y"] = xy[:, 0], xy[:, 1]
+    _fill_points(a, xy[:, 0], xy[:, 1])
     return a.tobytes()
 
 
@@ -104,11 +109,8 @@ def _boxes(xyxy: np.ndarray, colours: list[bytes], thickness: np.ndarray, ts: by
                    ("col", "V36"), ("ttag", "u1"), ("thick", "<f8")])
     a = np.empty(n, dt)
     a["prefix"] = np.frombuffer(prefix, f"V{len(prefix)}")[0]
-    p = a["pts"]
-    p["tag"], p["len"], p["tx"], p["ty"] = _tag(3, _LEN), 18, _tag(1, _F64), _tag(2, _F64)
     x0, y0, x1, y1 = xyxy.T
-    p["x"] = np.stack([x0, x1, x1, x0], 1)
-    p["y"] = np.stack([y0, y0, y1, y1], 1)
+    _fill_points(a["pts"], np.stack([x0, x1, x1, x0], 1), np.stack([y0, y0, y1, y1], 1))
     a["ctag"], a["clen"] = _tag(4, _LEN), 36
     a["col"] = np.frombuffer(b"".join(colours), "V36") if n else a["col"]
     a["ttag"] = _tag(7, _F64)

@@ -70,13 +70,23 @@ def overlapping_pairs(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndar
     return ii, jj
 
 
+def area(a: np.ndarray) -> np.ndarray:
+    """Area of xyxy boxes (..., 4)."""
+    return (a[..., 2] - a[..., 0]) * (a[..., 3] - a[..., 1])
+
+
+def intersection(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Intersection area of xyxy boxes (..., 4), broadcast: paired boxes (K, 4) with (K, 4), or every
+    box with every other through ``a[:, None]`` and ``b[None]``."""
+    w = np.clip(np.minimum(a[..., 2], b[..., 2]) - np.maximum(a[..., 0], b[..., 0]), 0, None)
+    h = np.clip(np.minimum(a[..., 3], b[..., 3]) - np.maximum(a[..., 1], b[..., 1]), 0, None)
+    return w * h
+
+
 def _iou_pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """IoU of a[k] with b[k] for every k (both (K, 4))."""
-    w = np.clip(np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]), 0, None)
-    h = np.clip(np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]), 0, None)
-    inter = w * h
-    union = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]) + (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]) - inter
-    return inter / np.maximum(union, 1e-9)
+    inter = intersection(a, b)
+    return inter / np.maximum(area(a) + area(b) - inter, 1e-9)
 
 
 def _solve_sparse(ii: np.ndarray, jj: np.ndarray, cost: np.ndarray, n: int, m: int) -> np.ndarray:

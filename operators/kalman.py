@@ -25,7 +25,7 @@ import numpy as np
 
 from schemas.messages import Detections, Tracks
 
-from .associate import associate_distance, associate_iou, overlapping_pairs, unmatched
+from .associate import area, associate_distance, associate_iou, intersection, overlapping_pairs, unmatched
 
 _FIELDS = ("id", "X", "P", "wh", "hits", "last_meas_ns", "born_ns", "confirmed")
 
@@ -141,9 +141,7 @@ class Logic:
             return meas, ud, none
         # matched tracks x unmatched detections (few): the share of each detection inside each box
         bt, bd = pred_box[m1[:, 0]], dref[ud]
-        w = np.minimum(bt[:, None, 2], bd[None, :, 2]) - np.maximum(bt[:, None, 0], bd[None, :, 0])
-        h = np.minimum(bt[:, None, 3], bd[None, :, 3]) - np.maximum(bt[:, None, 1], bd[None, :, 1])
-        inside = np.clip(w, 0, None) * np.clip(h, 0, None) / np.maximum(np.prod(bd[:, 2:] - bd[:, :2], 1), 1e-9)
+        inside = intersection(bt[:, None], bd[None]) / np.maximum(area(bd), 1e-9)
         # each part to the one track it lies deepest in (ties: the first match)
         rows = inside.argmax(0)
         jj_s = np.nonzero(inside[rows, np.arange(len(ud))] > cfg.part_inside)[0]
@@ -175,12 +173,8 @@ class Logic:
         i, j = i[i < j], j[i < j]
         if not len(i):
             return drop
-        a, b = box[i], box[j]
-        w = np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0])
-        h = np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1])
-        inter = np.clip(w, 0, None) * np.clip(h, 0, None)
-        area = np.prod(st.wh, 1)
-        over = inter / np.maximum(np.minimum(area[i], area[j]), 1e-9)
+        sizes = np.prod(st.wh, 1)
+        over = intersection(box[i], box[j]) / np.maximum(np.minimum(sizes[i], sizes[j]), 1e-9)
         sel = over > cfg.dup_overlap
         for p, q in zip(i[sel].tolist(), j[sel].tolist()):
             if drop[p] or drop[q]:

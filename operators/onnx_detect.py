@@ -305,11 +305,4 @@ class OnnxDetector:
     def on_item(self, gf: GeoFrame) -> list:
         ctx = gf.ctx
         boxes, scores, cls = self.detect(gf.frame.image, self.scale_for(ctx.gsd_m))
-        if len(boxes):
-            corners = np.stack([boxes[:, [0, 1]], boxes[:, [2, 1]], boxes[:, [2, 3]], boxes[:, [0, 3]]], 1).reshape(-1, 2)
-            ref = corners @ ctx.A_ref[:, :2].T + ctx.A_ref[:, 2]
-            ref = ref.reshape(-1, 4, 2)
-            ref_box = np.concatenate([ref.min(1), ref.max(1)], 1)
-        else:
-            ref_box = np.zeros((0, 4))
-        return [gf, Detections(ctx=ctx, xyxy=boxes, xyxy_ref=ref_box, score=scores, cls=cls)]
+        return [gf, Detections(ctx=ctx, xyxy=boxes, xyxy_ref=ctx.boxes_to_ref(boxes), score=scores, cls=cls)]

@@ -153,6 +153,14 @@ class FrameContext:
         ia, ib, ic, id_ = d / det, -b / det, -c / det, a / det
         return np.array([[ia, ib, -(ia * tx + ib * ty)], [ic, id_, -(ic * tx + id_ * ty)]])
 
+    def boxes_to_ref(self, xyxy: np.ndarray) -> np.ndarray:
+        """Frame-pixel boxes (N, 4) to the reference boxes that hold their mapped corners (N, 4)."""
+        if not len(xyxy):
+            return np.zeros((0, 4))
+        corners = np.stack([xyxy[:, [0, 1]], xyxy[:, [2, 1]], xyxy[:, [2, 3]], xyxy[:, [0, 3]]], 1).reshape(-1, 2)
+        ref = (corners @ self.A_ref[:, :2].T + self.A_ref[:, 2]).reshape(-1, 4, 2)
+        return np.concatenate([ref.min(1), ref.max(1)], 1)
+
     def ref_to_frame(self, ref: np.ndarray) -> np.ndarray:
         Mi = self.ref_inverse()
         return ref @ Mi[:, :2].T + Mi[:, 2]
