@@ -384,9 +384,47 @@ def _start(model: str, k: np.ndarray, v: np.ndarray, cfg: FitConfig):
     raise ValueError(model)
 
 
+def _dspeed(model: str, p: np.ndarray, k: np.ndarray) -> np.ndarray | None:
+    """d speed / d parameters of ``model`` at densities ``k`` (rows: densities, columns: PARAMS), or
+    None where the model has no closed form here (the fit then differences numerically).
+
+    The four models of ``harpy run`` have one: their bootstrap refits are most of a run's FD time,
+    and a numerical Jacobian costs a speed evaluation per parameter per step."""
+    if model == "greenshields":
+        vf, kj = p
+        on = (vf * (1 - k / kj)) > 0
+        return np.column_stack([np.where(on, 1 - k / kj, 0.0), np.where(on, vf * k / (kj * kj), 0.0)])
+    if model == "triangular":
+        vf, w, kj = p
+        pos = k > 0
+        kk = np.where(pos, k, 1.0)
+        free = ~pos | (vf * k <= w * np.maximum(kj - k, 0.0))
+        return np.column_stack([np.where(free, 1.0, 0.0),
+                                np.where(free, 0.0, np.maximum(kj - k, 0.0) / kk),
+                                np.where(free | (k >= kj), 0.0, w / kk)])
+    if model == "underwood":
+        vf, kc = p
+        e = np.exp(-k / kc)
+        return np.column_stack([e, vf * e * k / (kc * kc)])
+    if model in ("s3", "s3_joint"):
+        vf, kc, m = p
+        r = k / kc
+        u = r ** m
+        b = 1 + u
+        g = b ** (-2 / m)
+        v = vf * g
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ulog = np.where(r > 0, u * np.log(np.where(r > 0, r, 1.0)), 0.0)
+        return np.column_stack([g, v * 2 * u / (kc * b), v * (2 / (m * m) * np.log(b) - (2 / m) * ulog / b)])
+    return None
+
+
 def _lsq(model, k, v, sw, x0, lo, hi, max_nfev):
     x0 = np.clip(np.asarray(x0, float), np.array(lo) + 1e-6, np.array(hi) - 1e-6)
-    return least_squares(lambda p: sw * (_speed(model, p, k) - v), x0, bounds=(lo, hi), method="trf",
+    jac = "2-point" if _dspeed(model, x0, k[:1]) is None else (lambda p: sw[:, None] * _dspeed(model, p, k))
+    if np.ndim(sw) == 0 and jac != "2-point":
+        jac = (lambda p: float(sw) * _dspeed(model, p, k))
+    return least_squares(lambda p: sw * (_speed(model, p, k) - v), x0, jac=jac, bounds=(lo, hi), method="trf",
                          x_scale="jac", max_nfev=max_nfev)
 
 
