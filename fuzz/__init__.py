@@ -19,4 +19,6 @@ did not exit 0).
 True
 """
 
-from fuzz.runner import CLASSES, FAILURES, run_fuzz  # noqa: F401
+from fuzz.runner import CLASSES, FAILURES, run_fuzz
+
+__all__ = ["CLASSES", "FAILURES", "run_fuzz"]

@@ -583,7 +583,7 @@ def k_cli(rng, base, d):
         if flag == "--sensor-mm":
             v = rng.choice(["0x0", "-1x2", "nanxnan", "infx1", "1e9x1e9", "abc", "17.3", "17.3x9.73x1", "1e-9x1e-9"])
             hostile = v not in ("abc", "17.3", "17.3x9.73x1")
-            flag_args = [f"--focal-mm=12.29", f"--sensor-mm={v}"]
+            flag_args = ["--focal-mm=12.29", f"--sensor-mm={v}"]
         elif flag == "--focal-mm":
             flag_args = [f"--focal-mm={v}", "--sensor-mm=17.3x9.73"]
         elif flag == "--start":

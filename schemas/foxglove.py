@@ -50,7 +50,7 @@ def _parse(pb_class, raw: bytes, where: str):
     m = pb_class()
     try:
         m.ParseFromString(bytes(raw))
-    except (DecodeError, ValueError, TypeError, RuntimeError) as e:
+    except (DecodeError, ValueError, TypeError, RuntimeError):
         raise BadInput(f"{where or 'message'}: not a {pb_class.DESCRIPTOR.full_name} (its protobuf bytes do not parse); "
                        f"{DAMAGED}") from None
     return m
