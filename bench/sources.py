@@ -18,6 +18,10 @@ Minsk photos (``DJI_00nn``, split into the three nadir ones of ``aerial-cars-min
 snapshot lacks) and the ``harlem`` YouTube frames. Also each still at its *own* per-axis figure
 from its labels (oracle), the set without each source, and the Roboflow train split (3x augmented:
 rotations, noise, cut-out squares) against valid + test.
+
+``--median``: only the pooled figure, each still as it is and through a 3x3 median filter before
+the detector, per split: what the train split's salt-and-pepper noise (Roboflow's "1 percent of
+pixels") costs. A diagnosis, not a preprocessing step of ``harpy``.
 """
 
 from __future__ import annotations
@@ -66,6 +70,9 @@ def _frames(folder: Path, det, scale_of) -> list:
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if "--median" in argv:
+        argv.remove("--median")
+        return _median(argv or [str(ROOT / "models" / "harpy-vehicles-real.onnx")])
     models = argv or [str(ROOT / "models" / "harpy-vehicles-real.onnx")]
     tmp = Path(os.environ.get("TMPDIR", "/tmp"))
     whole = link_subset(tmp / "harpy-aerial-cars-not-kit")
@@ -111,6 +118,27 @@ def main(argv=None) -> int:
                 r = score_detections(fr)
                 print(f"  {label}, {split} split only ({'Roboflow-augmented' if split == 'train' else 'plain'}): "
                       f"AP50 {r['ap50']:.1f}, recall {r['recall']:.1f} ({r['truth_boxes']} cars)")
+    return 0
+
+
+def _median(models) -> int:
+    import cv2
+
+    whole = link_subset(Path(os.environ.get("TMPDIR", "/tmp")) / "harpy-aerial-cars-not-kit")
+    pooled = images.gsd_from_cars([whole])
+    for m in models:
+        det = OnnxConfig(m).build()
+        scale = images.scale_for_gsd(det, pooled)
+        runs = {(look, split): [] for look in ("as it is", "3x3 median") for split in ("train", "valid+test")}
+        for p, img, gt, ign in images.load_folder(whole):
+            split = "train" if (AERIAL / "train" / "images" / p.name).exists() else "valid+test"
+            for look, im in (("as it is", img), ("3x3 median", cv2.medianBlur(img, 3))):
+                b, sc = det.detect(im, scale)[:2]
+                runs[look, split].append((np.c_[b, sc], gt, ign))
+        print(f"{Path(m).name}, pooled --gsd {pooled[0]:.3f},{pooled[1]:.3f}: precision / recall / AP50")
+        for (look, split), fr in runs.items():
+            r = score_detections(fr)
+            print(f"  {split:<11} {look:<10} {r['precision']:5.1f} / {r['recall']:5.1f} / {r['ap50']:5.1f} ({r['truth_boxes']} cars)")
     return 0
 
 
