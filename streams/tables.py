@@ -18,10 +18,12 @@ checkpoint are dropped), which is how ``harpy run --resume`` continues a table.
 
 from __future__ import annotations
 
+import itertools
 import os
 import shutil
 from pathlib import Path
 
+import numpy as np
 import polars as pl
 
 # Rows per parquet row group of every table. It is also what the final merge holds in memory
@@ -43,7 +45,7 @@ class TableWriter:
         self.path = Path(path)
         self.batch_rows = batch_rows
         self.batch_appends = batch_appends
-        self._pending: list[pl.DataFrame] = []
+        self._pending: list[dict] = []
         self._pending_rows = 0
         self._parts: list[Path] = []
         self._schema: pl.Schema | None = None
@@ -51,14 +53,38 @@ class TableWriter:
         self.rows = 0
 
     def append(self, columns: dict) -> None:
-        df = pl.DataFrame(columns) if self._schema is None else pl.DataFrame(columns, schema=self._schema)
         if self._schema is None:
+            # the first batch fixes the table's column types; later batches are cast to them
+            df = pl.DataFrame(columns)
             self._schema = df.schema
-        self._pending.append(df)
-        self._pending_rows += df.height
-        self.rows += df.height
+            n = df.height
+        else:
+            n = len(next(iter(columns.values()))) if columns else 0
+        # the batch waits as its columns: one DataFrame per spill, not per frame (a few rows each,
+        # building a DataFrame cost more than the rows)
+        self._pending.append({k: v.copy() if isinstance(v, np.ndarray) else list(v) if isinstance(v, list) else v
+                              for k, v in columns.items()})
+        self._pending_rows += n
+        self.rows += n
         if self._pending_rows >= self.batch_rows or len(self._pending) >= self.batch_appends:
             self._spill()
+
+    def _frame(self) -> pl.DataFrame:
+        """The pending batches as one DataFrame of the table's types."""
+        names = list(self._schema.names())
+        if all(list(b) == names for b in self._pending):
+            cols = {}
+            for c in names:
+                vals = [b[c] for b in self._pending]
+                if all(isinstance(v, np.ndarray) for v in vals) and len({v.dtype for v in vals}) == 1:
+                    cols[c] = np.concatenate(vals)
+                elif all(isinstance(v, list) for v in vals):
+                    cols[c] = list(itertools.chain.from_iterable(vals))
+                else:
+                    break
+            else:
+                return pl.DataFrame(cols, schema=self._schema)
+        return pl.concat([pl.DataFrame(b, schema=self._schema) for b in self._pending])
 
     def _spill(self) -> None:
         if not self._pending:
@@ -66,7 +92,7 @@ class TableWriter:
         self._partdir.mkdir(parents=True, exist_ok=True)
         part = self._partdir / f"{len(self._parts):06d}.parquet"
         tmp = part.with_name(f".{part.name}.partial")
-        pl.concat(self._pending).write_parquet(tmp, compression="zstd", statistics=False)
+        self._frame().write_parquet(tmp, compression="zstd", statistics=False)
         os.replace(tmp, part)
         self._parts.append(part)
         self._pending, self._pending_rows = [], 0
@@ -108,7 +134,7 @@ class TableWriter:
             lf.sink_parquet(tmp, compression="zstd", statistics=False, maintain_order=True,
                             row_group_size=ROW_GROUP_ROWS)
         else:
-            df = pl.concat(self._pending) if self._pending else pl.DataFrame(schema=empty_schema or {})
+            df = self._frame() if self._pending else pl.DataFrame(schema=empty_schema or {})
             if derive is not None:
                 df = df.select(derive(df.schema))
             df.write_parquet(tmp, compression="zstd", statistics=False, row_group_size=ROW_GROUP_ROWS)
