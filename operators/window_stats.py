@@ -93,6 +93,14 @@ class EdieState:
     late_pieces: int = 0                  # pieces of segments that fell into windows already emitted
 
 
+def _travel(dx: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Distance travelled along the vehicle's direction ``d`` (+1/-1) over displacements ``dx``: signed,
+    so a standing vehicle's measured position jittering back and forth adds nothing (summing |dx| made
+    every stop-and-go window's flow and speed too high: the noise of a queue's positions counted as
+    travel); where the direction is unknown (0), |dx|."""
+    return np.where(d != 0, dx * np.sign(d), np.abs(dx))
+
+
 def _di(d):
     """Row of a direction in the sums: +1 -> 0, -1 -> 1."""
     return (1 - d) // 2
@@ -128,7 +136,7 @@ class EdieLogic:
             a = self.st.sums[win] = np.zeros((2, self.st.seen.shape[1], len(self._edges) - 1, 2))
         return a
 
-    def _split(self, ta, xa, tb, xb, wa, wb):
+    def _split(self, ta, xa, tb, xb, wa, wb, d):
         """Segments crossing a cell or window border, cut there: (segment index, window, cell,
         distance, time) of every piece inside the road stretch, in segment then time order."""
         o, wn, edges = self.st.origin_ns, self._win_ns, self._edges
@@ -154,7 +162,7 @@ class EdieLogic:
         cell = np.minimum(np.searchsorted(edges, xm[seg, j], "right") - 1, len(edges) - 2)
         win = ((tm[seg, j] - o) // wn).astype(np.int64)
         du = u1[seg, j] - u0[seg, j]
-        return seg, win, cell, np.abs(dx[seg]) * du, span[seg] * du / _NS
+        return seg, win, cell, _travel(dx[seg], d[seg]) * du, span[seg] * du / _NS
 
     def _segments(self, t: int, rows: np.ndarray, xb: np.ndarray) -> None:
         """The segments from the last samples (``rows`` of the state's arrays) to now, cut at cell and
@@ -174,11 +182,11 @@ class EdieLogic:
         simple = (wa == wb) & (ca == cb) & (xa >= lo) & (xa < hi) & (xb >= lo) & (xb < hi)
         s = np.nonzero(simple)[0]
         seg, w, c = s, wa[s], ca[s]
-        dist, dt = np.abs(xb[s] - xa[s]), (t - ta[s]) / _NS
+        dist, dt = _travel(xb[s] - xa[s], d[s]), (t - ta[s]) / _NS
         cut = np.nonzero(~simple)[0]
         if len(cut):
             tb = np.full(len(cut), t, np.int64)
-            sg, w2, c2, dist2, dt2 = self._split(ta[cut], xa[cut], tb, xb[cut], wa[cut], wb[cut])
+            sg, w2, c2, dist2, dt2 = self._split(ta[cut], xa[cut], tb, xb[cut], wa[cut], wb[cut], d[cut])
             seg, w, c = np.concatenate([seg, cut[sg]]), np.concatenate([w, w2]), np.concatenate([c, c2])
             dist, dt = np.concatenate([dist, dist2]), np.concatenate([dt, dt2])
         if not len(seg):
@@ -284,6 +292,7 @@ class EdieLogic:
                 for cell in range(len(self._edges) - 1):
                     key = (win, d, lane, cell)
                     dist, tsum = (0.0, 0.0) if sums is None else sums[_di(d), lane, cell].tolist()
+                    dist = max(dist, 0.0)  # signed travel (see _travel): a window of standing vehicles nets about 0
                     nveh = len(st.ids.pop(key, ()))
                     x0, x1 = float(self._edges[cell]), float(self._edges[cell + 1])
                     L = x1 - x0

@@ -136,3 +136,34 @@ def test_a_jump_of_the_log_time_is_an_error_not_a_billion_empty_windows():
     logic.on_item(VehicleSamples(t_ns=0, x_m=np.array([10.0]), **one))
     with pytest.raises(BadInput, match="samples jump .* ahead"):
         logic.on_item(VehicleSamples(t_ns=10**18, x_m=np.array([20.0]), **one))
+
+
+def _jittered(x_of_t, d, t_end_s, sigma_m, seed, dt_s=0.1):
+    """One vehicle (id 1, lane 1) at x_of_t(t) plus Gaussian measurement noise of sigma_m."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(int(round(t_end_s / dt_s)) + 1):
+        t = k * dt_s
+        out.append(VehicleSamples(t_ns=int(round(t * S)), id=[1], x_m=[x_of_t(t) + rng.normal(0, sigma_m)],
+                                  direction=[d], lane=[1]))
+    return out
+
+
+@pytest.mark.parametrize("d", [1, -1])
+def test_a_standing_vehicles_jitter_is_not_travel(d):
+    # a queued car measured at 10 Hz with 0.3 m of noise: |dx| summed would be ~34 m a second of travel
+    # (flow ~1,200 veh/h in a 100 m window); Edie's distance is what it drove, about nothing
+    cfg = Config(x_range_m=(0.0, 100.0), window_s=10.0, origin_ns=0)
+    w = table(run(cfg, _jittered(lambda t: 50.0, d, 10.0, 0.3, seed=3)))
+    row = w.filter((w["t0_ns"] == 0) & (w["lane"] == 1)).row(0, named=True)
+    assert row["time_veh_s"] == pytest.approx(10.0, abs=0.11)
+    assert row["distance_veh_m"] < 1.5        # at most a few sigma of net displacement, not ~340 m
+    assert row["speed_kmh"] < 0.6 and row["flow_vph"] < 6
+
+
+def test_a_crawling_vehicles_distance_is_its_travel_not_its_noise():
+    # 1 m/s for 10 s under 0.3 m of noise: 10 m travelled (|dx| summed gave about 35 m)
+    cfg = Config(x_range_m=(0.0, 100.0), window_s=10.0, origin_ns=0)
+    w = table(run(cfg, _jittered(lambda t: 40.0 - t, -1, 10.0, 0.3, seed=4)))
+    row = w.filter((w["t0_ns"] == 0) & (w["lane"] == 1)).row(0, named=True)
+    assert row["distance_veh_m"] == pytest.approx(10.0, abs=1.5)
