@@ -204,7 +204,7 @@ class Logic:
         else:
             entries, exits = _paths(held, cfg)
             if len(entries) < cfg.min_tracks:
-                st.why = (f"{len(entries)} tracks in the statistics travelled {cfg.min_travel_m:g} m in the first "
+                st.why = (f"{len(entries)} tracks travelled {cfg.min_travel_m:g} m in the first "
                           f"{(held[-1][0] - held[0][0]) / 1e9 if held else 0:.0f} s (at least {cfg.min_tracks} needed)")
                 return []
             if cfg.centre_m is not None:
@@ -411,14 +411,15 @@ class Logic:
 
 
 def _paths(held: list, cfg: Config) -> tuple[np.ndarray, np.ndarray]:
-    """Per track of the held frames (samples in the statistics) that travelled ``min_travel_m``: its
-    entry (x, y, unit direction of its first ``head_m``) and exit (x, y, direction of its last), rows
-    in track id order."""
+    """Per track of the held frames that travelled ``min_travel_m`` (every sample of it, in the
+    statistics or not: a vehicle the road step left out, at a junction whose roads it had not yet
+    learned, drove an arm all the same; standing clutter travels nowhere): its entry (x, y, unit
+    direction of its first ``head_m``) and exit (x, y, direction of its last), rows in track id order."""
     if not held:
         return np.zeros((0, 4)), np.zeros((0, 4))
-    ids = np.concatenate([f[1][f[5]] for f in held])
-    x = np.concatenate([f[2][f[5]] for f in held])
-    y = np.concatenate([f[3][f[5]] for f in held])
+    ids = np.concatenate([f[1] for f in held])
+    x = np.concatenate([f[2] for f in held])
+    y = np.concatenate([f[3] for f in held])
     if not len(ids):  # frames without a track in the statistics
         return np.zeros((0, 4)), np.zeros((0, 4))
     order = np.argsort(ids, kind="stable")  # frames are in time order: stable keeps each track's in time

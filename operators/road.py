@@ -131,6 +131,10 @@ _POLY = Limit(-1e6, 1e6, kind="points", optional=True, unit="m")
     "max_lane_offset_m": Limit(0, 50, lo_open=True, unit="m"), "min_lane_samples": Limit(1, 1_000_000, kind="int"),
     "min_lane_tracks": Limit(1, 10_000, kind="int", what="tracks that must drive a lane for it to be one"),
     "edge_margin_m": Limit(0, 1000, unit="m"), "evict_s": Limit(0, 600, lo_open=True, unit="s"),
+    "min_road_tracks": Limit(1, 10_000, kind="int", what="tracks that must drive along another heading for it to be a "
+                             "road of its own (a junction's cross street)"),
+    "min_road_sep_deg": Limit(10, 90, unit="deg", what="least angle between two roads' axes"),
+    "min_road_m": Limit(0, 1000, unit="m", what="how far along a new road's heading a track must drive to count for it"),
 }, relations=(
     (lambda c: c.max_learn_s >= c.learn_s, lambda c: f"max_learn_s = {c.max_learn_s!r}: under learn_s {c.learn_s!r}; "
      "give max_learn_s >= learn_s"),
@@ -184,6 +188,9 @@ class Config:
     min_lane_tracks: int = 3
     edge_margin_m: float = 15.0
     evict_s: float = 5.0
+    min_road_tracks: int = 5
+    min_road_sep_deg: float = 40.0
+    min_road_m: float = 15.0
 
     def build(self, state: "State | None") -> "Logic":
         return Logic(self, state or State())
@@ -208,6 +215,19 @@ class Model:
 
 
 @dataclass
+class Road:
+    """Another road of a junction than the first (:class:`Model`'s): its axis, centreline, lanes and grid."""
+
+    angle_deg: float
+    centreline: list[float]
+    lanes: dict[int, list[float]]
+    grid_origin: list[float]
+    grid_shape: list[int]
+    tracks: int                       # the tracks it was learned from
+    t_ns: int                         # log time it was learned at
+
+
+@dataclass
 class State:
     t_first: int | None = None
     pending: list = field(default_factory=list)        # held-back Tracks while learning
@@ -224,6 +244,10 @@ class State:
     spots: list = field(default_factory=list)          # [x, y, t_ns, track id]: where traffic drove through a standing track, or a flicker stood
     delay: list = field(default_factory=list)          # (Tracks, drives or None: held while learning) waiting out decide_s
     reference: list | None = None                      # ground rectangle of the reference view (x0, x1, y0, y1)
+    roads: list = field(default_factory=list)          # the junction's other roads (Road), in the order learned
+    grids: list = field(default_factory=list)          # their grids, as ``grid``
+    cand: list = field(default_factory=list)           # teaching samples along no road's axis yet (bounded), as ``learn``
+    next_road_ns: int = 0                              # when the candidates are next looked at for a road (each 1 s)
 
 
 def _axial_angle(vx: np.ndarray, vy: np.ndarray) -> float:
@@ -232,6 +256,63 @@ def _axial_angle(vx: np.ndarray, vy: np.ndarray) -> float:
     w = np.hypot(vx, vy)
     a = 0.5 * math.degrees(math.atan2(float(np.sum(w * np.sin(2 * phi))), float(np.sum(w * np.cos(2 * phi)))))
     return 90.0 if a <= -90.0 else a
+
+
+def _axial_gap(a, b) -> np.ndarray:
+    """The angle between axes ``a`` and ``b`` (degrees; an axis and its reverse are one), in [0, 90]."""
+    d = np.abs(np.asarray(a, float) - b) % 180.0
+    return np.minimum(d, 180.0 - d)
+
+
+def _new_roads(s: np.ndarray, axes: list[float], cfg: "Config") -> list[tuple[float, np.ndarray]]:
+    """The roads the teaching samples ``s`` (rows x, y, vx, vy, id, t) show besides those along
+    ``axes``: peaks of the histogram of the samples' headings as axes (1 degree bins, each track
+    weighing one, smoothed by a Gaussian of 3 degrees), at least ``min_road_sep_deg`` from every
+    axis and from each other, along which (within half that) ``min_road_tracks`` tracks drove
+    ``min_road_m`` (a turn's arc, a lane change or a tracker's wobble does not). Per road found,
+    highest peak first: its peak (degrees in [0, 180)) and the mask of the samples within half of
+    ``min_road_sep_deg`` of it."""
+    if len(s) == 0:
+        return []
+    head = np.degrees(np.arctan2(s[:, 3], s[:, 2])) % 180.0
+    half = cfg.min_road_sep_deg / 2
+    free = np.ones(len(s), bool)
+    for a in axes:
+        free &= _axial_gap(head, a) > half
+    if not free.any():
+        return []
+    _, inv, per = np.unique(s[:, 4], return_inverse=True, return_counts=True)
+    if len(np.unique(inv[free])) < cfg.min_road_tracks:
+        return []
+    hist = np.bincount(np.floor(head[free]).astype(int) % 180, weights=1.0 / per[inv][free], minlength=180)
+    k = np.arange(-9, 10)
+    smooth = np.zeros(180)
+    for dk, w in zip(k.tolist(), np.exp(-0.5 * (k / 3.0) ** 2).tolist()):
+        smooth += w * np.roll(hist, dk)
+    peak = (smooth > 0) & (smooth >= np.roll(smooth, 1)) & (smooth >= np.roll(smooth, -1))
+    found: list[tuple[float, np.ndarray]] = []
+    for i in sorted(np.flatnonzero(peak).tolist(), key=lambda i: (-smooth[i], i)):
+        c = i + 0.5
+        if (_axial_gap(c, np.array(list(axes) + [f[0] for f in found] + [1e9]))[:-1] < cfg.min_road_sep_deg).any():
+            continue
+        near = free & (_axial_gap(head, c) <= half)
+        if (_spans(s[near], c) >= cfg.min_road_m).sum() >= cfg.min_road_tracks:
+            found.append((c, near))
+    return found
+
+
+def _spans(s: np.ndarray, axis_deg: float) -> np.ndarray:
+    """Per track of the samples ``s`` (rows x, y, vx, vy, id, t): how far along ``axis_deg`` its samples reach, m."""
+    if not len(s):
+        return np.zeros(0)
+    a = math.radians(axis_deg)
+    u = s[:, 0] * math.cos(a) + s[:, 1] * math.sin(a)
+    _, inv = np.unique(s[:, 4], return_inverse=True)
+    hi = np.full(inv.max() + 1, -np.inf)
+    lo = np.full(inv.max() + 1, np.inf)
+    np.maximum.at(hi, inv, u)
+    np.minimum.at(lo, inv, u)
+    return hi - lo
 
 
 def _centreline(along: np.ndarray, across: np.ndarray, ids: np.ndarray, degree: int) -> list[float]:
@@ -317,7 +398,7 @@ def inside(poly: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
 class Logic:
     def __init__(self, cfg: Config, st: State):
         self.cfg, self.st = cfg, st
-        self._mask = None  # the widened grid, recomputed when the grid learns a cell
+        self._mask: dict = {}  # per road the widened grid, recomputed when its grid learns a cell
         self._poly = None
 
     def snapshot(self) -> State:
@@ -454,22 +535,17 @@ class Logic:
         learned = n_moving >= cfg.min_moving_tracks
         why = "" if learned else (f"{n_moving} tracks drove {cfg.teach_m:g} m in {cfg.teach_window_s:g} s in the first "
                                   f"{cfg.max_learn_s:g} s (at least {cfg.min_moving_tracks} needed)")
+        # a junction: more than one road in the traffic (headings min_road_sep_deg apart), each its own
+        # axis, centreline and lanes; the first (the one most tracks drove) is the run's road axis
+        roads = _new_roads(s, [], cfg) if learned and cfg.road_angle_deg is None else []
+        own = roads[0][1] if len(roads) >= 2 else np.ones(len(s), bool)
         if cfg.road_angle_deg is not None:
             angle, source = float(cfg.road_angle_deg), "config"
         elif learned:
-            angle, source = _axial_angle(s[:, 2], s[:, 3]), "inferred"
+            angle, source = _axial_angle(s[own, 2], s[own, 3]), "inferred"
         else:
             angle, source = 0.0, "default"
-        along, across = road_coords(s[:, 0], s[:, 1], angle)
-        va, _ = road_coords(s[:, 2], s[:, 3], angle)
-        centre = _centreline(along, across, s[:, 4], cfg.centreline_degree) if learned else [0.0]
-        off = across - np.polyval(centre, along)
-        lanes: dict[int, list[float]] = {}
-        if learned:
-            for d in (1, -1):
-                m = (np.sign(va) == d)
-                if m.sum() >= cfg.min_lane_samples:
-                    lanes[d] = self._peaks(off[m], s[m, 4], d)
+        centre, lanes = self._shape(s[own], angle, learned)
         if cfg.carriageway_m is not None:
             kind = "given (m)"
         elif cfg.carriageway_px is not None:
@@ -478,18 +554,14 @@ class Logic:
             kind = "given (GeoJSON)"
         else:
             kind = "learned" if learned and cfg.exclude_off_road else "none"
-        x0, x1, y0, y1 = st.reference
-        corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
-        ca, cc = road_coords(corners[:, 0], corners[:, 1], angle)
-        pad = cfg.reach_m + 20.0
-        lo = [float(np.floor((ca.min() - pad) / cfg.grid_m) * cfg.grid_m), float(np.floor((cc.min() - pad) / cfg.grid_m) * cfg.grid_m)]
-        shape = [int(np.ceil((ca.max() - ca.min() + 2 * pad) / cfg.grid_m)), int(np.ceil((cc.max() - cc.min() + 2 * pad) / cfg.grid_m))]
-        while shape[0] * shape[1] > MAX_GRID_CELLS:  # a huge view: coarser cells would be better, a clipped grid is bounded
-            shape = [max(1, shape[0] // 2), max(1, shape[1] // 2)]
+        lo, shape = self._frame(angle)
         st.model = Model(learned=learned, why=why, angle_deg=angle, angle_source=source, centreline=centre,
                          lanes=lanes, x_range_m=None, moving_tracks=n_moving, carriageway=kind,
                          grid_origin=lo, grid_shape=shape)
         st.grid = np.zeros((2, shape[0], shape[1]), np.int32)
+        t_learn = int(s[-1, 5]) if len(s) else (st.pending[-1].ctx.t_ns if st.pending else 0)
+        for _, mask in roads[1:]:
+            self._add_road(s[mask], t_learn, seed=False)
         if learned:
             self._teach(s[:, 0], s[:, 1], s[:, 2], s[:, 3], s[:, 4].astype(np.int64), s[:, 5].astype(np.int64))
         st.model.x_range_m = self._stretch()
@@ -500,6 +572,99 @@ class Logic:
                                lanes={d: tuple(c) for d, c in lanes.items()}, learned=learned)]
         st.delay += [(tr, None) for tr in pending]
         return out + self._release(pending[-1].ctx.t_ns if pending else None)
+
+    def _shape(self, s: np.ndarray, angle: float, learned: bool) -> tuple[list[float], dict[int, list[float]]]:
+        """A road's centreline and lanes (per direction, lane 1 first) from its teaching samples."""
+        cfg = self.cfg
+        along, across = road_coords(s[:, 0], s[:, 1], angle)
+        va, _ = road_coords(s[:, 2], s[:, 3], angle)
+        centre = _centreline(along, across, s[:, 4], cfg.centreline_degree) if learned else [0.0]
+        off = across - np.polyval(centre, along)
+        lanes: dict[int, list[float]] = {}
+        if learned:
+            for d in (1, -1):
+                m = (np.sign(va) == d)
+                if m.sum() >= cfg.min_lane_samples:
+                    lanes[d] = self._peaks(off[m], s[m, 4], d)
+        return centre, lanes
+
+    def _frame(self, angle: float) -> tuple[list[float], list[int]]:
+        """The grid of a road at ``angle``: the origin (along, across) of its cell (0, 0) and its shape,
+        covering the reference view and ``reach_m`` + 20 m round it."""
+        cfg = self.cfg
+        x0, x1, y0, y1 = self.st.reference
+        corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+        ca, cc = road_coords(corners[:, 0], corners[:, 1], angle)
+        pad = cfg.reach_m + 20.0
+        lo = [float(np.floor((ca.min() - pad) / cfg.grid_m) * cfg.grid_m), float(np.floor((cc.min() - pad) / cfg.grid_m) * cfg.grid_m)]
+        shape = [int(np.ceil((ca.max() - ca.min() + 2 * pad) / cfg.grid_m)), int(np.ceil((cc.max() - cc.min() + 2 * pad) / cfg.grid_m))]
+        while shape[0] * shape[1] > MAX_GRID_CELLS:  # a huge view: coarser cells would be better, a clipped grid is bounded
+            shape = [max(1, shape[0] // 2), max(1, shape[1] // 2)]
+        return lo, shape
+
+    def _geom(self, k: int):
+        """Road ``k`` (0: the model's) and its grid."""
+        st = self.st
+        return (st.model, st.grid) if k == 0 else (st.roads[k - 1], st.grids[k - 1])
+
+    def _axes(self) -> list[float]:
+        return [self.st.model.angle_deg] + [r.angle_deg for r in self.st.roads]
+
+    def _add_road(self, rows: np.ndarray, t_ns: int, seed: bool = True) -> None:
+        """Another road, from the teaching samples along it: its axis, centreline, lanes and grid (the
+        samples' passes counted in it where ``seed``; else :meth:`_teach` counts them)."""
+        st = self.st
+        angle = _axial_angle(rows[:, 2], rows[:, 3])
+        centre, lanes = self._shape(rows, angle, True)
+        lo, shape = self._frame(angle)
+        st.roads.append(Road(angle_deg=angle, centreline=centre, lanes=lanes, grid_origin=lo, grid_shape=shape,
+                             tracks=int(len(np.unique(rows[:, 4]))), t_ns=int(t_ns)))
+        grid = np.zeros((2, shape[0], shape[1]), np.int32)
+        st.grids.append(grid)
+        k = len(st.roads)
+        if seed:  # a pass: each track counts once in each cell
+            g = st.roads[-1]
+            along, across = road_coords(rows[:, 0], rows[:, 1], angle)
+            va, vc = road_coords(rows[:, 2], rows[:, 3], angle)
+            i, j, ok = self._cells(along, across - np.polyval(g.centreline, along), g)
+            layer = (np.abs(vc) > np.abs(va)).astype(np.int64)
+            key = np.unique(np.stack([rows[ok, 4].astype(np.int64), layer[ok], i[ok], j[ok]], 1), axis=0)
+            np.add.at(grid, (key[:, 1], key[:, 2], key[:, 3]), 1)
+        self._mask.pop(k, None)
+
+    def _collect(self, x, y, vx, vy, ids, t) -> None:
+        """Teaching samples along no road's axis (within half ``min_road_sep_deg``) kept as candidates
+        for another road (the newest 20,000)."""
+        head = np.degrees(np.arctan2(vy, vx)) % 180.0
+        free = np.ones(len(x), bool)
+        for a in self._axes():
+            free &= _axial_gap(head, a) > self.cfg.min_road_sep_deg / 2
+        if not free.any():
+            return
+        st = self.st
+        st.cand.append(np.stack([x[free], y[free], vx[free], vy[free], ids[free].astype(float),
+                                 np.broadcast_to(np.asarray(t, float), x.shape)[free]], 1))
+        if sum(len(c) for c in st.cand) > 20_000:
+            st.cand = [np.concatenate(st.cand)[-20_000:]]
+
+    def _grow(self, t: int) -> None:
+        """Once a second of log time: the candidates looked at for another road (:func:`_new_roads`)."""
+        st = self.st
+        if t < st.next_road_ns or not st.cand:
+            return
+        st.next_road_ns = t + 1_000_000_000
+        s = np.concatenate(st.cand)
+        found = _new_roads(s, self._axes(), self.cfg)
+        if not found:
+            st.cand = [s]
+            return
+        for _, mask in found:
+            self._add_road(s[mask], t)
+        head = np.degrees(np.arctan2(s[:, 3], s[:, 2])) % 180.0
+        free = np.ones(len(s), bool)
+        for a in self._axes():
+            free &= _axial_gap(head, a) > self.cfg.min_road_sep_deg / 2
+        st.cand = [s[free]] if free.any() else []
 
     def _peaks(self, off: np.ndarray, ids: np.ndarray, d: int) -> list[float]:
         """Lane centres from the offsets of one direction's moving samples, lane 1 first. Each track
@@ -537,8 +702,8 @@ class Logic:
         g = ctx.ref_to_ground(np.array([[0.0, 0.0], [ctx.width, ctx.height]]))
         return [float(min(g[:, 0])), float(max(g[:, 0])), float(min(g[:, 1])), float(max(g[:, 1]))]
 
-    def _cells(self, along: np.ndarray, off: np.ndarray):
-        m = self.st.model
+    def _cells(self, along: np.ndarray, off: np.ndarray, m=None):
+        m = self.st.model if m is None else m
         i = np.floor((along - m.grid_origin[0]) / self.cfg.grid_m).astype(np.int64)
         j = np.floor((off - m.grid_origin[1]) / self.cfg.grid_m).astype(np.int64)
         ok = (i >= 0) & (i < m.grid_shape[0]) & (j >= 0) & (j < m.grid_shape[1])
@@ -549,7 +714,8 @@ class Logic:
         cell counts the *passes* of tracks over it. The path from a track's last taught sample (up
         to 1 s and 30 m before) is drawn as points every half cell, so that a fast vehicle marks
         every cell it drives over, not one in three, and a track stays in a cell counts once."""
-        st, m, g = self.st, self.st.model, self.cfg.grid_m
+        st, g = self.st, self.cfg.grid_m
+        self._collect(x, y, vx, vy, ids, t)
         px, py, pvx, pvy, pid = [], [], [], [], []
         for k, (vid, xk, yk, tk) in enumerate(zip(ids.tolist(), x.tolist(), y.tolist(), np.broadcast_to(t, x.shape).tolist())):
             last = st.taught.get(vid)
@@ -571,12 +737,26 @@ class Logic:
         if not px:
             return
         x, y, vx, vy, pid = (np.concatenate(a) for a in (px, py, pvx, pvy, pid))
-        along, across = road_coords(x, y, m.angle_deg)
-        va, vc = road_coords(vx, vy, m.angle_deg)
-        off = across - np.polyval(m.centreline, along)
-        i, j, ok = self._cells(along, off)
-        layer = (np.abs(vc) > np.abs(va)).astype(np.int64)
-        cell = np.where(ok, (layer * m.grid_shape[0] + i) * m.grid_shape[1] + j, -1)
+        # at a junction each point teaches the road whose axis its heading is nearest; cells numbered
+        # through the roads' grids one after the other
+        road = np.zeros(len(x), np.int64)
+        if st.roads:
+            head = np.degrees(np.arctan2(vy, vx)) % 180.0
+            road = np.argmin(np.stack([_axial_gap(head, a) for a in self._axes()]), axis=0)
+        i, j = np.zeros(len(x), np.int64), np.zeros(len(x), np.int64)
+        ok, layer, cell = np.zeros(len(x), bool), np.zeros(len(x), np.int64), np.full(len(x), -1, np.int64)
+        base = 0
+        for k in range(1 + len(st.roads)):
+            g, grid = self._geom(k)
+            sel = road == k
+            if sel.any():
+                along, across = road_coords(x[sel], y[sel], g.angle_deg)
+                va, vc = road_coords(vx[sel], vy[sel], g.angle_deg)
+                ik, jk, okk = self._cells(along, across - np.polyval(g.centreline, along), g)
+                lk = (np.abs(vc) > np.abs(va)).astype(np.int64)
+                i[sel], j[sel], ok[sel], layer[sel] = ik, jk, okk, lk
+                cell[sel] = np.where(okk, base + (lk * g.grid_shape[0] + ik) * g.grid_shape[1] + jk, -1)
+            base += grid.size
         # a pass: a track's point in another cell than its point before (the last one of its previous call too)
         prev = np.r_[-2, cell[:-1]]
         same_track = np.r_[False, pid[1:] == pid[:-1]]
@@ -585,29 +765,35 @@ class Logic:
         new = ok & (cell != prev)
         for v, c in zip(pid[~np.r_[same_track[1:], False]].tolist(), cell[~np.r_[same_track[1:], False]].tolist()):
             st.taught[v][3] = int(c)  # each track's last cell
-        li, ii, jj = layer[new], i[new], j[new]
-        before = st.grid[li, ii, jj]
-        np.add.at(st.grid, (li, ii, jj), 1)
-        # the widened mask changes only where a cell has just reached its count of passes
-        need = np.where(li == 0, self.cfg.min_samples, self.cfg.min_cross_passes)
-        if ((before < need) & (st.grid[li, ii, jj] >= need)).any():
-            self._mask = None
+        for k in range(1 + len(st.roads)):
+            sel = new & (road == k)
+            if not sel.any():
+                continue
+            grid = self._geom(k)[1]
+            li, ii, jj = layer[sel], i[sel], j[sel]
+            before = grid[li, ii, jj]
+            np.add.at(grid, (li, ii, jj), 1)
+            # the widened mask changes only where a cell has just reached its count of passes
+            need = np.where(li == 0, self.cfg.min_samples, self.cfg.min_cross_passes)
+            if ((before < need) & (grid[li, ii, jj] >= need)).any():
+                self._mask.pop(k, None)
 
-    def _hits(self) -> np.ndarray:
-        """Cells passed often enough: ``min_samples`` passes along the axis, ``min_cross_passes`` across."""
-        g = self.st.grid
+    def _hits(self, k: int = 0) -> np.ndarray:
+        """Cells of road ``k``'s grid passed often enough: ``min_samples`` passes along the axis,
+        ``min_cross_passes`` across."""
+        g = self._geom(k)[1]
         return np.stack([g[0] >= self.cfg.min_samples, g[1] >= self.cfg.min_cross_passes])
 
-    def _carriageway(self) -> np.ndarray:
+    def _carriageway(self, k: int = 0) -> np.ndarray:
         """The learned grid widened: ``reach_m`` along each layer's motion, ``margin_m`` across it;
         motion along the axis counts only within the lanes' band (the outer lanes' centres and
         ``max_lane_offset_m`` + ``margin_m``): a tracker sliding along a row of solar panels on a
         roof moves like traffic, but not where the road's lanes are."""
-        if self._mask is None:
+        if k not in self._mask:
             from scipy.ndimage import maximum_filter
 
-            cfg, m = self.cfg, self.st.model
-            hit = self._hits()
+            cfg, m = self.cfg, self._geom(k)[0]
+            hit = self._hits(k)
             r = max(0, int(round(cfg.reach_m / cfg.grid_m)))
             w = max(0, int(round(cfg.margin_m / cfg.grid_m)))
             centres = [c for cs in m.lanes.values() for c in cs]
@@ -619,8 +805,8 @@ class Logic:
                 hit[0, :, ~band] = False
             along = maximum_filter(hit[0], size=(2 * r + 1, 2 * w + 1), mode="constant")
             cross = maximum_filter(hit[1], size=(2 * w + 1, 2 * r + 1), mode="constant")
-            self._mask = along | cross
-        return self._mask
+            self._mask[k] = along | cross
+        return self._mask[k]
 
     def on_road(self, x: np.ndarray, y: np.ndarray, ctx) -> np.ndarray:
         """Per ground point: on the carriageway (given, or learned so far)?"""
@@ -637,11 +823,13 @@ class Logic:
             return inside(self._poly, x, y)
         if m.carriageway == "none":
             return np.ones(len(x), bool)
-        along, across = road_coords(x, y, m.angle_deg)
-        i, j, ok = self._cells(along, across - np.polyval(m.centreline, along))
-        mask = self._carriageway()
         res = np.zeros(len(x), bool)
-        res[ok] = mask[i[ok], j[ok]]
+        for k in range(1 + len(self.st.roads)):  # a junction's: on any of its roads
+            g = self._geom(k)[0]
+            along, across = road_coords(x, y, g.angle_deg)
+            i, j, ok = self._cells(along, across - np.polyval(g.centreline, along), g)
+            mask = self._carriageway(k)
+            res[ok] |= mask[i[ok], j[ok]]
         return res
 
     def _placed(self, ctx) -> np.ndarray:
@@ -729,6 +917,8 @@ class Logic:
             teach = drives & moved & (tr.speed_kmh >= cfg.teach_kmh)
             if teach.any():
                 self._teach(tr.x_m[teach], tr.y_m[teach], tr.vx_mps[teach], tr.vy_mps[teach], tr.id[teach], tr.ctx.t_ns)
+            if m.carriageway == "learned":
+                self._grow(tr.ctx.t_ns)
         on = self.on_road(tr.x_m, tr.y_m, tr.ctx) if cfg.exclude_off_road else np.ones(n, bool)
         # driven through while it stood, and not driven off since (a vehicle that drives off was one)
         through = np.array([vid in st.through for vid in tr.id.tolist()], bool) & ~moved
@@ -806,8 +996,14 @@ class Logic:
                 "angle_source": m.angle_source, "centreline": [round(c, 8) for c in m.centreline],
                 "lanes": {("+1" if d > 0 else "-1"): [round(c, 3) for c in cs] for d, cs in sorted(m.lanes.items())},
                 "x_range_m": m.x_range_m, "moving_tracks_learned_from": m.moving_tracks, "carriageway": m.carriageway,
-                "carriageway_cells": int(self._carriageway().sum()) if m.carriageway == "learned" and grid is not None else None,
-                "grid_m": self.cfg.grid_m}
+                "carriageway_cells": (sum(int(self._carriageway(k).sum()) for k in range(1 + len(self.st.roads)))
+                                      if m.carriageway == "learned" and grid is not None else None),
+                "grid_m": self.cfg.grid_m,
+                # a junction's other roads, where it has them
+                **({"roads": [{"angle_deg": round(r.angle_deg, 4), "centreline": [round(c, 8) for c in r.centreline],
+                               "lanes": {("+1" if d > 0 else "-1"): [round(c, 3) for c in cs] for d, cs in sorted(r.lanes.items())},
+                               "tracks_learned_from": r.tracks, "learned_at_s": round((r.t_ns - self.st.t_first) / 1e9, 3)}
+                              for r in self.st.roads]} if self.st.roads else {})}
 
 
 def _info(ctx) -> dict:
