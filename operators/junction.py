@@ -1,15 +1,19 @@
 """Stateful: the arms of a junction or roundabout, learned from the flight, and turning-movement counts.
 
-:mod:`operators.road` learns one road axis, and :mod:`operators.window_stats` counts crossings
-of lines across it: right for a road through the view, not for a junction, where vehicles come
+:mod:`operators.road` learns the road (a junction's roads each an axis of their own), and
+:mod:`operators.window_stats` counts crossings of lines across the first one: right for a road through the view, not for a junction, where vehicles come
 from and go to several arms. This step, after ``road`` in the chain, finds the arms and counts,
 per arm, the vehicles entering and leaving, and which arm each one left by:
 
-* **Learning** (``mode = "auto"`` or ``"on"``): the tracks in the statistics (``road`` 0) of the
-  first ``learn_s`` seconds of log time (held back, as compact arrays; until ``min_tracks``
-  tracks travelled ``min_travel_m``, at most ``max_learn_s``) give each an *entry* (its first
-  position and the direction of its first ``head_m`` of travel) and an *exit* (its last
-  position and the direction of its last ``head_m``).
+* **Learning** (``mode = "auto"`` or ``"on"``): every track of the first ``learn_s`` seconds of
+  log time (held back, as compact arrays) that travelled ``min_travel_m`` and was once
+  ``min_path_kmh`` fast, in the statistics or not (a vehicle the road step left out at a
+  junction whose roads it had not yet learned drove an arm all the same; standing clutter and
+  pedestrians do not), gives an *entry* (its first position and the direction of its first
+  ``head_m`` of travel) and an *exit* (its last position and the direction of its last
+  ``head_m``). Learning goes on until ``min_tracks`` tracks did and, in ``"auto"`` mode, 3 arms
+  are found (a signal's red, a quiet side street: checked once a second), at most
+  ``max_learn_s``; a road through the view (no centre) is decided at once.
 * **The centre**: the point nearest, in least squares, to the lines of travel of every entry and
   exit (robust: Cauchy weights, 5 m scale, a fixed 20 iterations from equal weights, so no
   random start). Where those lines are all nearly parallel (a road through the view) there is
@@ -31,7 +35,11 @@ per arm, the vehicles entering and leaving, and which arm each one left by:
 * **Crossings**: a vehicle is beyond a gate (side +1) or inside it (side -1) once it is farther
   than ``hysteresis_m`` from the gate line, within the gate's length; from +1 to -1 it entered
   by that arm, from -1 to +1 it left by it (a vehicle standing on the gate line flips nothing).
-  Only samples in the statistics (``tracks.left_out`` empty) count. A vehicle's entry arm is
+  A track's crossings of one gate net out (:func:`_net`): to and fro (a queue standing on the
+  gate line, its box jittering more than the hysteresis) is none, else the last of them counts.
+  Only a track that was in the statistics (``tracks.left_out`` empty) in at least one sample
+  counts, at every gate it crossed (a vehicle left out near one gate, where its road's
+  carriageway was not learned yet, still crossed it); a track never in them counts nowhere. A vehicle's entry arm is
   that of its first entry, its exit arm that of its last exit after it (0: not seen).
 * **Outputs**: table ``movements`` (a row per gate crossing: ``track_id``, ``t_ns`` (the sample
   beyond the hysteresis), ``arm``, ``bearing_deg``, ``event`` in/out, ``speed_kmh`` (the
@@ -71,7 +79,10 @@ IN, OUT = 1, -1  # a crossing's event: entered by the arm, left by it
     "hysteresis_m": Limit(0, 20, unit="m", what="how far past a gate line a vehicle must get to cross it"),
     "learn_s": Limit(0, 600, unit="s"), "max_learn_s": Limit(0, 1800, unit="s"),
     "min_tracks": Limit(1, 100_000, kind="int", what="tracks that travelled min_travel_m before the arms are learned"),
-    "min_travel_m": Limit(0, 1000, unit="m"), "head_m": Limit(0, 200, lo_open=True, unit="m"),
+    "min_travel_m": Limit(0, 1000, unit="m"),
+    "min_path_kmh": Limit(0, 300, unit="km/h", what="a track that arms are learned from was this fast once (a "
+                          "pedestrian never is)"),
+    "head_m": Limit(0, 200, lo_open=True, unit="m"),
     "min_arm_tracks": Limit(1, 100_000, kind="int"), "min_arm_share": Limit(0, 1),
     "min_arm_sep_deg": Limit(5, 180, unit="deg"),
     "window_s": Limit(0, 86_400, unit="s", what="turning-count window; 0: one window for the run"),
@@ -98,10 +109,11 @@ class Config:
     gate_m: float = 30.0
     gate_half_m: float = 15.0
     hysteresis_m: float = 1.0
-    learn_s: float = 60.0
+    learn_s: float = 90.0
     max_learn_s: float = 180.0
     min_tracks: int = 20
     min_travel_m: float = 20.0
+    min_path_kmh: float = 20.0
     head_m: float = 10.0
     min_arm_tracks: int = 5
     min_arm_share: float = 0.03
@@ -135,7 +147,7 @@ class State:
     centre_source: str = ""                       # "learned" or "config"
     arms: list = field(default_factory=list)      # per arm: [bearing_deg, lateral offset of the gate's centre m, half m]
     side: dict = field(default_factory=dict)      # track id -> its side of each arm's gate (+1 beyond, -1 inside, 0)
-    open: dict = field(default_factory=dict)      # track id -> [last_seen_ns, [[t_ns, arm, event, speed, x, y]]]
+    open: dict = field(default_factory=dict)      # track id -> [last_seen_ns, [[t_ns, arm, event, speed, x, y]], in the statistics once 0/1]
     counts: dict = field(default_factory=dict)    # window -> {(from_arm, to_arm): vehicles}
     next_window: int = 0                          # the first window not yet written
     crossed: list = field(default_factory=list)   # per arm: [entries, exits] over the run
@@ -190,7 +202,15 @@ class Logic:
         if age < cfg.learn_s or t < st.next_check_ns:
             return False
         st.next_check_ns = t + 1_000_000_000  # the held tracks looked at once a second of log time, not every frame
-        return len(_paths(st.held, cfg)[0]) >= cfg.min_tracks
+        entries, exits = _paths(st.held, cfg)
+        if len(entries) < cfg.min_tracks:
+            return False
+        if cfg.mode != "auto" or cfg.centre_m is not None:
+            return True
+        # a junction whose arms are not all driven yet (a signal's red, a quiet arm): learning goes on
+        # until 3 arms are found or max_learn_s (a road through the view has no centre: decided now)
+        centre = _centre(np.concatenate([entries, exits]))
+        return centre is None or len(self._arms(entries, exits, st.held, centre)[0]) >= 3
 
     def _decide(self) -> list:
         """Centre, arms and gates from the held frames (or the config); then the held frames counted."""
@@ -235,9 +255,12 @@ class Logic:
             out += self._close(frame[0])
         return out
 
-    def _arms(self, entries: np.ndarray, exits: np.ndarray, held: list) -> tuple[list[float], list[float]]:
-        """Bearings (degrees, [0, 360)) and gate offsets of the arms, from the endpoints beyond the gates."""
-        cfg, c = self.cfg, np.array(self.st.centre)
+    def _arms(self, entries: np.ndarray, exits: np.ndarray, held: list,
+              centre: np.ndarray | None = None) -> tuple[list[float], list[float]]:
+        """Bearings (degrees, [0, 360)) and gate offsets of the arms, from the endpoints beyond the gates
+        (round ``centre``, else the learned one)."""
+        cfg = self.cfg
+        c = np.array(self.st.centre if centre is None else centre, float)
         # endpoint rows: x, y, outward direction (exits as driven, entries reversed)
         ends = np.concatenate([np.c_[entries[:, :2], -entries[:, 2:4]], exits[:, :4]])
         rel = ends[:, :2] - c
@@ -271,6 +294,8 @@ class Logic:
             near = np.abs((pos - (p + 0.5) + 180.0) % 360.0 - 180.0) <= half
             d = ends[near, 2:4].sum(0)
             b = math.degrees(math.atan2(d[1], d[0])) % 360.0
+            if any(abs((b - o + 180.0) % 360.0 - 180.0) < cfg.min_arm_sep_deg for o in bearings):
+                continue  # the endpoints of an arm already found, seen off its axis (a lane far from the centre)
             # the gate's centre: where this arm's samples pass the gate's distance, across the bearing
             u = np.array([math.cos(math.radians(b)), math.sin(math.radians(b))])
             s, lat = allx * u[0] + ally * u[1], -allx * u[1] + ally * u[0]
@@ -297,12 +322,12 @@ class Logic:
                 prev = st.side.get(vid) or [0] * na
                 new = [int(now[i, k]) if now[i, k] else prev[k] for k in range(na)]
                 new = [v if strip[i, k] else 0 for k, v in enumerate(new)]
-                o = st.open.setdefault(vid, [t, []])
+                o = st.open.setdefault(vid, [t, [], 0])
                 o[0] = t
-                if kept[i]:
-                    for k in range(na):
-                        if prev[k] and new[k] and prev[k] != new[k]:
-                            o[1].append([t, k + 1, IN if new[k] < 0 else OUT, float(speed[i]), float(x[i]), float(y[i])])
+                o[2] = max(o[2], int(bool(kept[i])))
+                for k in range(na):
+                    if prev[k] and new[k] and prev[k] != new[k]:
+                        o[1].append([t, k + 1, IN if new[k] < 0 else OUT, float(speed[i]), float(x[i]), float(y[i])])
                 st.side[vid] = new
         out: list = []
         for vid in sorted(v for v, o in st.open.items() if t - o[0] > cfg.evict_s * 1e9):
@@ -312,9 +337,10 @@ class Logic:
     def _finish(self, vid: int) -> list:
         """A vehicle whose track ended: its crossings as rows, its turn counted."""
         st, cfg = self.st, self.cfg
-        _, crossings = st.open.pop(vid)
+        _, crossings, kept = st.open.pop(vid)
         st.side.pop(vid, None)
-        if not crossings:
+        crossings = _net(crossings)
+        if not crossings or not kept:  # a track never in the statistics is no vehicle, wherever it went
             return []
         first_in = next((k for k, c in enumerate(crossings) if c[2] == IN), None)
         frm = crossings[first_in][1] if first_in is not None else 0
@@ -410,6 +436,19 @@ class Logic:
         return np.stack([mid - half * n, mid + half * n])
 
 
+def _net(crossings: list) -> list:
+    """A track's crossings of each gate netted out: to and fro over one gate (a queue standing on the
+    gate line, its box jittering more than the hysteresis) is none, else the last of them (in time
+    order). A vehicle's crossings of one gate alternate in and out, so what is left says whether it
+    got in or out by that arm, and when it did for good."""
+    last: dict[int, list] = {}
+    net: dict[int, int] = {}
+    for c in crossings:
+        net[c[1]] = net.get(c[1], 0) + (1 if c[2] == IN else -1)
+        last[c[1]] = c
+    return sorted((last[a] for a in last if net[a]), key=lambda c: c[0])
+
+
 def _paths(held: list, cfg: Config) -> tuple[np.ndarray, np.ndarray]:
     """Per track of the held frames that travelled ``min_travel_m`` (every sample of it, in the
     statistics or not: a vehicle the road step left out, at a junction whose roads it had not yet
@@ -420,16 +459,17 @@ def _paths(held: list, cfg: Config) -> tuple[np.ndarray, np.ndarray]:
     ids = np.concatenate([f[1] for f in held])
     x = np.concatenate([f[2] for f in held])
     y = np.concatenate([f[3] for f in held])
-    if not len(ids):  # frames without a track in the statistics
+    v = np.concatenate([f[4] for f in held])
+    if not len(ids):  # frames without a track
         return np.zeros((0, 4)), np.zeros((0, 4))
     order = np.argsort(ids, kind="stable")  # frames are in time order: stable keeps each track's in time
-    ids, x, y = ids[order], x[order], y[order]
+    ids, x, y, v = ids[order], x[order], y[order], v[order]
     starts = np.r_[0, np.flatnonzero(np.diff(ids)) + 1]
     ends = np.r_[starts[1:], len(ids)]
     entries, exits = [], []
     for a, b in zip(starts.tolist(), ends.tolist()):
         px, py = x[a:b], y[a:b]
-        if math.hypot(px[-1] - px[0], py[-1] - py[0]) < cfg.min_travel_m:
+        if math.hypot(px[-1] - px[0], py[-1] - py[0]) < cfg.min_travel_m or not np.nanmax(v[a:b]) >= cfg.min_path_kmh:
             continue
         d0 = np.hypot(px - px[0], py - py[0])
         d1 = np.hypot(px - px[-1], py - py[-1])

@@ -20,13 +20,29 @@ where traffic actually drives, and keeps out of the statistics what is not on it
   the one with a positive component along it. A **centreline** ``across = c(along)`` (a
   polynomial of degree ``centreline_degree``, least squares on the moving samples) follows a
   gently curved road; lanes and the carriageway are measured across it.
+* **A junction's roads** (:func:`_new_roads`): where the moving samples' headings, as axes, have
+  more than one peak at least ``min_road_sep_deg`` (40) apart, each driven ``min_road_m`` (15 m)
+  along by ``min_road_tracks`` (5) tracks (a turn's arc, a lane change, a curve or a pedestrian
+  does not make one), each peak is a road of its own: its axis (the axial mean of the samples
+  within half ``min_road_sep_deg`` of it), centreline, lanes and carriageway grid. The first (the
+  highest peak) is the run's road axis, ``along_m``, ``direction`` and ``lane`` are measured on
+  it; the others are ``run.json``'s ``road.roads``. A road whose traffic is too thin while
+  learning (a cross street at red) is found later: the teaching samples along no road's axis are
+  kept (the newest 20,000) and looked at once a second; and where they are over a tenth of the
+  learning samples the first road's axis is learned from its own samples only. Each teaching
+  sample teaches the road whose axis its heading is nearest; a point is on the carriageway where
+  it is on any road's, turning tracks included; a junction's roads, whose lanes come from a few
+  vehicles each, are not cut to their lanes' band (below). One road (a highway, an urban street):
+  exactly the one-axis step, as before.
 * **Lanes**, per direction: the peaks of the histogram of the moving samples' offsets from the
   centreline (``lane_bin_m`` bins, each track weighing one, peaks at least ``min_lane_gap_m``
   apart and driven by ``min_lane_tracks`` tracks); lane 1 is the rightmost in the direction of
   travel, lane n the n-th of that direction's lanes and never more than it has; a sample
   farther than ``max_lane_offset_m`` from every centre of its direction has lane 0, "on no known
   lane" (between lanes while changing, on the shoulder, before any lane was learned). Frozen once
-  learned, so a lane number means one thing all flight.
+  learned, so a lane number means one thing all flight. A direction too few of whose vehicles
+  moved while learning (a red light) gets its lanes later, from its samples along the axis, once
+  it has ``min_lane_samples`` of them (:meth:`Logic._lanes_later`).
 * **The carriageway**: a grid (``grid_m`` cells) in road coordinates counting the samples of
   moving tracks, in two layers: motion along the axis, and motion across it (side streets). A
   layer is widened by ``margin_m`` across its motion and ``reach_m`` along it, so a lane seen
@@ -248,6 +264,7 @@ class State:
     grids: list = field(default_factory=list)          # their grids, as ``grid``
     cand: list = field(default_factory=list)           # teaching samples along no road's axis yet (bounded), as ``learn``
     next_road_ns: int = 0                              # when the candidates are next looked at for a road (each 1 s)
+    lane_cand: dict = field(default_factory=dict)      # "road index +/-" -> [offset, id] rows of a direction with no lanes yet
 
 
 def _axial_angle(vx: np.ndarray, vy: np.ndarray) -> float:
@@ -538,7 +555,9 @@ class Logic:
         # a junction: more than one road in the traffic (headings min_road_sep_deg apart), each its own
         # axis, centreline and lanes; the first (the one most tracks drove) is the run's road axis
         roads = _new_roads(s, [], cfg) if learned and cfg.road_angle_deg is None else []
-        own = roads[0][1] if len(roads) >= 2 else np.ones(len(s), bool)
+        # the first road's own samples: also where another road's traffic is too thin to be one yet, but
+        # more than a tenth of the samples (a junction's cross street at red: it would skew the axis)
+        own = roads[0][1] if len(roads) >= 2 or (len(roads) == 1 and roads[0][1].mean() < 0.9) else np.ones(len(s), bool)
         if cfg.road_angle_deg is not None:
             angle, source = float(cfg.road_angle_deg), "config"
         elif learned:
@@ -647,6 +666,44 @@ class Logic:
         if sum(len(c) for c in st.cand) > 20_000:
             st.cand = [np.concatenate(st.cand)[-20_000:]]
 
+    def _nearest(self, vx: np.ndarray, vy: np.ndarray) -> np.ndarray:
+        """Per velocity: the road whose axis its heading is nearest (0 where there is one road)."""
+        if not self.st.roads:
+            return np.zeros(len(vx), np.int64)
+        head = np.degrees(np.arctan2(vy, vx)) % 180.0
+        return np.argmin(np.stack([_axial_gap(head, a) for a in self._axes()]), axis=0)
+
+    def _lanes_later(self, x, y, vx, vy, ids) -> None:
+        """A direction of a road that had no lanes when the road was learned (too few of its vehicles
+        moved then: a red light, a junction's road learned later): its lanes from its teaching
+        samples once it has ``min_lane_samples`` of them and a lane ``min_lane_tracks`` tracks
+        drove, frozen then like the others (the newest 5,000 samples kept meanwhile; only samples
+        within half ``min_road_sep_deg`` of its axis: a turn or a cross street's vehicle is in no lane)."""
+        st, cfg = self.st, self.cfg
+        missing = [(k, d) for k in range(1 + len(st.roads)) for d in (1, -1) if not self._geom(k)[0].lanes.get(d)]
+        if not missing or not len(x):
+            return
+        road = self._nearest(vx, vy)
+        head = np.degrees(np.arctan2(vy, vx)) % 180.0
+        for k, d in missing:
+            g = self._geom(k)[0]
+            sel = (road == k) & (_axial_gap(head, g.angle_deg) <= cfg.min_road_sep_deg / 2)  # along it, not turning
+            along, across = road_coords(x[sel], y[sel], g.angle_deg)
+            va, _ = road_coords(vx[sel], vy[sel], g.angle_deg)
+            m = np.sign(va) == d
+            if not m.any():
+                continue
+            key = f"{k}{'+' if d > 0 else '-'}"
+            rows = np.concatenate(st.lane_cand.get(key, []) + [
+                np.stack([across[m] - np.polyval(g.centreline, along[m]), ids[sel][m].astype(float)], 1)])[-5000:]
+            lanes = self._peaks(rows[:, 0], rows[:, 1], d) if len(rows) >= cfg.min_lane_samples else []
+            if lanes:
+                g.lanes[d] = lanes
+                st.lane_cand.pop(key, None)
+                self._mask.pop(k, None)
+            else:
+                st.lane_cand[key] = [rows]
+
     def _grow(self, t: int) -> None:
         """Once a second of log time: the candidates looked at for another road (:func:`_new_roads`)."""
         st = self.st
@@ -716,6 +773,7 @@ class Logic:
         every cell it drives over, not one in three, and a track stays in a cell counts once."""
         st, g = self.st, self.cfg.grid_m
         self._collect(x, y, vx, vy, ids, t)
+        self._lanes_later(x, y, vx, vy, ids)
         px, py, pvx, pvy, pid = [], [], [], [], []
         for k, (vid, xk, yk, tk) in enumerate(zip(ids.tolist(), x.tolist(), y.tolist(), np.broadcast_to(t, x.shape).tolist())):
             last = st.taught.get(vid)
@@ -739,10 +797,7 @@ class Logic:
         x, y, vx, vy, pid = (np.concatenate(a) for a in (px, py, pvx, pvy, pid))
         # at a junction each point teaches the road whose axis its heading is nearest; cells numbered
         # through the roads' grids one after the other
-        road = np.zeros(len(x), np.int64)
-        if st.roads:
-            head = np.degrees(np.arctan2(vy, vx)) % 180.0
-            road = np.argmin(np.stack([_axial_gap(head, a) for a in self._axes()]), axis=0)
+        road = self._nearest(vx, vy)
         i, j = np.zeros(len(x), np.int64), np.zeros(len(x), np.int64)
         ok, layer, cell = np.zeros(len(x), bool), np.zeros(len(x), np.int64), np.full(len(x), -1, np.int64)
         base = 0
@@ -797,7 +852,7 @@ class Logic:
             r = max(0, int(round(cfg.reach_m / cfg.grid_m)))
             w = max(0, int(round(cfg.margin_m / cfg.grid_m)))
             centres = [c for cs in m.lanes.values() for c in cs]
-            if centres:
+            if centres and not self.st.roads:  # a junction's roads: their lanes are learned from a few vehicles each
                 half = cfg.max_lane_offset_m + cfg.margin_m
                 off = m.grid_origin[1] + (np.arange(m.grid_shape[1]) + 0.5) * cfg.grid_m
                 band = (off >= min(centres) - half) & (off <= max(centres) + half)

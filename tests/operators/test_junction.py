@@ -189,6 +189,74 @@ def test_a_vehicle_standing_on_a_gate_crosses_it_once():
     assert turn_matrix(out, 2).tolist() == [[0, 0, 0], [0, 0, 1], [0, 0, 0]]
 
 
+def test_a_queue_jittering_across_a_gate_line_is_counted_once():
+    # as above, but the box of the vehicle standing on the gate jitters 2.5 m either way (a queue's
+    # boxes merging and splitting), more than the hysteresis: its to and fro nets out, one entry
+    rng = np.random.default_rng(4)
+    xs = list(np.arange(80.0, 30.0, -1.0)) + list(30.0 + rng.uniform(-2.5, 2.5, 200)) + list(np.arange(30.0, 0.0, -1.0))
+    path = [(x, 1.8) for x in xs] + [(-1.8, y) for y in np.arange(0.0, 80.0, 1.0)]
+    frames = [Tracks(**{**frame(k / 10, [7], [x], [y], 0.0, 0.0).__dict__, "road": np.zeros(1, np.int8)})
+              for k, (x, y) in enumerate(path)]
+    logic, out = run(Config(approaches_deg=(0.0, 90.0), centre_m=(0.0, 0.0)), frames)
+    mv = table(out, "movements")
+    assert mv["event"].tolist() == ["in", "out"] and mv["arm"].tolist() == [1, 2]
+    assert mv["t_ns"][0] > 250 * 100_000_000  # the entry for good, after the standing
+    assert [(a["entered"], a["left"]) for a in logic.record()["arms"]] == [(1, 0), (0, 1)]
+
+
+def test_a_vehicle_left_out_at_one_gate_counts_at_every_gate_it_crossed():
+    # the road step left out each vehicle's samples near one arm (its carriageway not learned there yet):
+    # a vehicle in the statistics elsewhere still crossed that gate
+    frames, _ = junction_traffic(INTERSECTION, VOLUMES4, intersection_path)
+    u = _unit(INTERSECTION[0])
+    frames = [Tracks(**{**f.__dict__, "road": (((f.x_m - CENTRE[0]) * u[0] + (f.y_m - CENTRE[1]) * u[1]) > 20.0)
+                        .astype(np.int8)}) for f in frames]
+    _, out = run(Config(), frames)
+    assert turn_matrix(out, 4)[1:, 1:].tolist() == VOLUMES4
+
+
+def test_arms_are_learned_from_moving_tracks_left_out_of_the_statistics():
+    # every vehicle to or from arm 4 left out of the statistics (say, a cross street whose carriageway the
+    # road step has not learned): its arm is found all the same (the gates are where they should be), and
+    # none of them counted
+    frames, truth = junction_traffic(INTERSECTION, VOLUMES4, intersection_path)
+    four = np.array([vid for vid, (f, to) in truth.items() if 4 in (f, to)])
+    frames = [Tracks(**{**f.__dict__, "road": np.isin(f.id, four).astype(np.int8)}) for f in frames]
+    logic, out = run(Config(), frames)
+    rec = logic.record()
+    assert len(rec["arms"]) == 4
+    assert np.abs(np.array([a["bearing_deg"] for a in rec["arms"]]) - INTERSECTION).max() < 2.0
+    want = np.array(VOLUMES4)
+    want[3], want[:, 3] = 0, 0
+    assert turn_matrix(out, 4)[1:, 1:].tolist() == want.tolist()
+
+
+def test_learning_goes_on_until_a_third_arm_is_driven():
+    # arms 3 and 4 get traffic only from 100 s (a signal's long red, a quiet side street): at learn_s
+    # (90 s) two arms are found, and the junction is decided when a third is, not declared none
+    early = [[0, 12, 0, 0], [12, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0]]
+    late = [[0, 0, 9, 3], [0, 0, 6, 8], [11, 2, 0, 5], [3, 7, 4, 0]]
+    a, _ = junction_traffic(INTERSECTION, early, intersection_path, seconds=200.0)
+    b, _ = junction_traffic(INTERSECTION, late, intersection_path, seconds=100.0)
+    frames = []
+    for k, f in enumerate(a):
+        g = b[k - 1000] if k >= 1000 else frame(0.0, [], [], [], [], [])
+        ids = np.r_[f.id, g.id + 10_000]
+        o = np.argsort(ids, kind="stable")
+        cat = lambda n: np.r_[getattr(f, n), getattr(g, n)][o]  # noqa: E731
+        tr = frame(k / 10, ids[o], cat("x_m"), cat("y_m"), cat("vx_mps"), cat("vy_mps"))
+        frames.append(Tracks(**{**tr.__dict__, "road": np.zeros(len(ids), np.int8)}))
+    logic, out = run(Config(), frames)
+    rec = logic.record()
+    # decided once a third arm is found (the fourth may come too late: README, what is left)
+    assert rec["junction"] and len(rec["arms"]) >= 3
+    assert [round(a["bearing_deg"]) for a in rec["arms"][:2]] == [20, 100]
+    m = turn_matrix(out, len(rec["arms"]))
+    assert m[1, 2] == 12 and m[2, 1] == 12  # the early vehicles, held while learning, counted all the same
+    logic, _ = run(Config(max_learn_s=90.0), frames)  # not allowed to learn longer: 2 arms at 90 s
+    assert logic.record()["junction"] is False
+
+
 def test_frames_without_a_track_in_the_statistics_are_no_junction():
     # empty frames, and frames whose every track is left out (a fuzzed log's run found this)
     empty = [frame(k / 10, [], [], [], [], []) for k in range(50)]
@@ -226,8 +294,8 @@ def test_a_straight_road_is_no_junction_and_passes_unchanged():
 
 @pytest.mark.parametrize("bearings,volumes,path", CASES[:2], ids=["intersection", "roundabout"])
 def test_through_the_road_step_the_counts_stay_exact(bearings, volumes, path):
-    # the road step learns its one axis from a junction's traffic and leaves some samples in the
-    # middle off its carriageway; the gates are out on the arms, and every vehicle still counts
+    # the road step learns a junction's roads (an axis each) from its traffic; the gates are out on
+    # the arms, and every vehicle still counts
     frames, _ = junction_traffic(bearings, volumes, path)
     bare = [Tracks(**{**f.__dict__, "road": None}) for f in frames]
     rl = road.Config().build(None)
@@ -235,6 +303,29 @@ def test_through_the_road_step_the_counts_stay_exact(bearings, volumes, path):
     trs += [o for o in rl.on_eof() if isinstance(o, Tracks)]
     _, out = run(Config(), trs)
     assert turn_matrix(out, len(bearings))[1:, 1:].tolist() == volumes
+
+
+@pytest.mark.parametrize("bearings,volumes,axes", [(T_JUNCTION, VOLUMES_T, (0.0, 90.0)), (INTERSECTION, VOLUMES4, (20.0, 105.0))],
+                         ids=["t-junction", "intersection"])
+def test_the_road_step_learns_a_junction_s_roads_and_leaves_none_of_its_traffic_out(bearings, volumes, axes):
+    # one axis for a junction left turning and cross traffic off its carriageway (its lanes learned
+    # from every road's samples); a road per heading (the skewed crossroads' cross street bends 10
+    # degrees at the centre: its axis is the mean of its arms') keeps all of it in
+    frames, _ = junction_traffic(bearings, volumes, intersection_path)
+    bare = [Tracks(**{**f.__dict__, "road": None}) for f in frames]
+    rl = road.Config().build(None)
+    trs = [o for it in bare for o in rl.on_item(it) if isinstance(o, Tracks)]
+    trs += [o for o in rl.on_eof() if isinstance(o, Tracks)]
+    rec = rl.record()
+    got = [rec["angle_deg"]] + [r["angle_deg"] for r in rec["roads"]]
+    assert len(got) == 2
+    assert max(min(abs((g - a + 90) % 180 - 90) for g in got) for a in axes) < 6.0, got
+    assert all(sorted(r["lanes"]) == ["+1", "-1"] for r in [rec] + rec["roads"])  # each road both ways
+    assert sum(int((t.road != 0).sum()) for t in trs) == 0
+    # the one-axis step (no other road) left some of it out
+    rl = road.Config(min_road_tracks=10_000).build(None)
+    trs = [o for it in bare for o in rl.on_item(it) if isinstance(o, Tracks)]
+    assert "roads" not in rl.record() and sum(int((t.road != 0).sum()) for t in trs) > 50
 
 
 def test_a_run_resumed_from_a_snapshot_gives_the_same_output():

@@ -401,3 +401,14 @@ def test_lanes_never_exceed_the_lanes_learned_per_direction():
             assert 0 <= ln <= n[d]
     lanes = {int(i): int(ln) for tr in trs for i, ln in zip(tr.id, tr.lane)}
     assert lanes[1] == 0 and lanes[2] == 0  # between lanes, and off the outer one: no known lane
+
+
+@pytest.mark.parametrize("angle,curve", [(0.0, 0.0), (35.0, 0.0), (0.0, 0.0005)])
+def test_one_road_is_one_road(angle, curve):
+    # a road through the view, straight or curving 16 degrees over it, with a pedestrian crossing it
+    # and lane changes: no other road is learned (the junction's roads: tests/operators/test_junction.py)
+    def extra(t):
+        return [1, 2], [-40.0, 10.0 + 3.0 * t], [-20.0 + 1.4 * t, 3.0 * t], [0.0, 3.0], [1.4, 3.0]
+    logic, out = run(Config(), road_traffic(angle, seconds=60.0, curve=curve, extra=extra))
+    rec = logic.record()
+    assert rec["learned"] and "roads" not in rec and logic.st.roads == []
