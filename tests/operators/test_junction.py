@@ -473,3 +473,21 @@ def test_harpy_run_resumed_writes_the_same_junction_tables(occlusion_short, tmp_
     for name in ("movements.parquet", "turns.parquet", "run.json"):
         a, b = ((tmp_path / d / name).read_bytes() for d in ("whole", "out"))
         assert hashlib.sha256(a).digest() == hashlib.sha256(b).digest(), name
+
+
+def test_the_road_step_with_a_junction_s_roads_resumes_to_the_same_output():
+    # the road step's state with several roads (and candidates, lanes learned later) through the run-state codec
+    frames, _ = junction_traffic(T_JUNCTION, VOLUMES_T, intersection_path, seconds=60.0)
+    bare = [Tracks(**{**f.__dict__, "road": None}) for f in frames]
+    cfg = road.Config()
+    whole = cfg.build(None)
+    a = [o for it in bare for o in whole.on_item(it)] + whole.on_eof()
+    assert whole.record()["roads"]
+    logic = cfg.build(None)
+    b = [o for it in bare[:400] for o in logic.on_item(it)]  # after the roads were learned
+    assert logic.st.roads
+    logic = cfg.build(state_codec.loads(state_codec.dumps(logic.snapshot())))
+    b += [o for it in bare[400:] for o in logic.on_item(it)] + logic.on_eof()
+    ta, tb = [t for t in a if isinstance(t, Tracks)], [t for t in b if isinstance(t, Tracks)]
+    assert [t.road.tolist() + t.lane.tolist() for t in ta] == [t.road.tolist() + t.lane.tolist() for t in tb]
+    assert logic.record() == whole.record()
