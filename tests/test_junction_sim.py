@@ -143,10 +143,13 @@ def test_a_short_junction_flight_through_run_and_eval(junction_log, tmp_path):
     assert jn["truth_routes_agree_pct"] == 100.0  # the truth's from/to arms are where its vehicles crossed
     e, o = jn["entered"], jn["left"]
     assert e["truth"] >= 15 and o["truth"] >= 15
-    # tolerances of today's chain (README, the junction's figures): per arm within 3 vehicles, in all within 35%
+    # tolerances of today's chain (README, the junction's figures: 21 of 22 in, 14 of 15 out, each arm
+    # within 1, turning matrix error 36.4%; one road axis gave 18 of 22 and 12 of 15): per arm within
+    # 2 vehicles, in all within 15%, the turning matrix within 55%
     for k, a in jn["per_arm"].items():
-        assert abs(a["entered"][1] - a["entered"][0]) <= 3 and abs(a["left"][1] - a["left"][0]) <= 3, (k, a)
-    assert e["abs_error_pct"] <= 35.0 and o["abs_error_pct"] <= 35.0
+        assert abs(a["entered"][1] - a["entered"][0]) <= 2 and abs(a["left"][1] - a["left"][0]) <= 2, (k, a)
+    assert e["abs_error_pct"] <= 15.0 and o["abs_error_pct"] <= 15.0
+    assert jn["turns"]["matrix_error_pct"] <= 55.0
     sp = jn["speed"]
     assert sp["box"]["samples"] > 50 and sp["outside"]["samples"] > 200
     assert sp["outside"]["accuracy_pct"] >= 90.0 and sp["box"]["accuracy_pct"] >= 80.0
