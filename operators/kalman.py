@@ -4,7 +4,8 @@ in ground metres; the paper's occlusion handling.
 Call once per frame, even with no detections (STYLE.md, after SORT). Per frame:
 
 1. predict every track to the frame's log time (white-noise acceleration ``accel_sigma``);
-2. :mod:`operators.associate` matches detections to predictions (IoU, then gated distance);
+2. :mod:`operators.associate` matches detections to predictions (IoU, the tracks held first and the
+   tentative ones on what they left; then gated distance);
 3. matched tracks are corrected with the detection's ground centre (``meas_sigma_m``);
 4. unmatched detections start tentative tracks; a track is confirmed after ``min_hits``
    detections; a tentative track that misses is dropped; a confirmed track that loses its
@@ -56,7 +57,8 @@ REID_CHI2 = 9.21  # a new track's velocity against an ended one's: chi-square, 2
     "reid_m": Limit(0, 100, lo_open=True, unit="m"), "reid_spread": Limit(0, 10),
     "reid_size": Limit(1, 100, lo_open=True), "reid_dv_mps": Limit(0, 100, lo_open=True, unit="m/s"),
     "reid_hold_s": Limit(0, 60, unit="s"), "reid_drove_m": Limit(0, 1000, unit="m"),
-    "reid_queue_s": Limit(0, 3600, unit="s"), "low_starts": Limit(kind="bool"),
+    "reid_queue_s": Limit(0, 3600, unit="s"), "low_starts": Limit(kind="bool"), "confirmed_first": Limit(kind="bool"),
+    "low_parts": Limit(kind="bool"),
 })
 @dataclass(frozen=True)
 class Config:
@@ -92,7 +94,13 @@ class Config:
     uncertainty; for a moving one plus ``reid_spread`` of its speed); ``reid_hold_s``: a new track
     that may be a standing ended one is confirmed only this old, when its velocity tells a parked car
     from one driving past it; ``reid_drove_m``, ``reid_queue_s``: a track that went this far and stood
-    at its end (traffic in a queue, which drives on) is looked for only this long."""
+    at its end (traffic in a queue, which drives on) is looked for only this long; ``confirmed_first``:
+    in the IoU stage the held tracks (confirmed, or waiting on re-identification) take their boxes
+    first and the tentative ones match what they left (ByteTrack's order; off: one joint assignment,
+    where a track born the frame before on a second box of a vehicle could take the vehicle's box from
+    its own track); ``low_parts``: a box under ``high_score`` that matched no track and lies inside a
+    matched track's box is a part of that vehicle (as ``part_inside`` for confident boxes), never a
+    new track."""
 
     min_iou: float = 0.15
     chi2_gate: float = 16.0
@@ -121,6 +129,8 @@ class Config:
     reid_drove_m: float = 10.0
     reid_queue_s: float = 5.0
     low_starts: bool = True
+    confirmed_first: bool = True
+    low_parts: bool = True
 
     def build(self, state: "State | None") -> "Logic":
         return Logic(self, state or State())
@@ -209,6 +219,26 @@ class Logic:
         nu = z - st.X[idx, :2]
         st.X[idx] += (K @ nu[:, :, None])[:, :, 0]
         st.P[idx] = P - K @ P[:, :2, :]  # (I - K H) P with H = [I 0]
+
+    def _overlaps(self, pred_box: np.ndarray, dref: np.ndarray, cand: np.ndarray):
+        """Stage 1 (IoU) of the detections ``cand`` (indices into ``dref``). With ``confirmed_first`` the
+        tracks that are held (confirmed, or waiting on re-identification) take their boxes first and
+        the tentative ones match what they left (ByteTrack's order): a box that a tentative track born
+        on one half of a vehicle overlaps more is still the held track's. Returns (matches [track,
+        det] by track, unmatched detections, unmatched tracks), indices into ``pred_box`` and ``dref``."""
+        st, cfg = self.st, self.cfg
+        held = st.confirmed | (st.hits >= cfg.min_hits)
+        if not cfg.confirmed_first or held.all() or not held.any():
+            m, ud, ut = associate_iou(pred_box, dref[cand], cfg.min_iou)
+            m[:, 1] = cand[m[:, 1]]
+            return m, cand[ud], ut
+        a, b = np.nonzero(held)[0], np.nonzero(~held)[0]
+        ma, uda, uta = associate_iou(pred_box[a], dref[cand], cfg.min_iou)
+        rest = cand[uda]
+        mb, udb, utb = associate_iou(pred_box[b], dref[rest], cfg.min_iou)
+        m = np.concatenate([np.stack([a[ma[:, 0]], cand[ma[:, 1]]], 1), np.stack([b[mb[:, 0]], rest[mb[:, 1]]], 1)])
+        m = m[np.argsort(m[:, 0], kind="stable")]
+        return m, rest[udb], np.sort(np.concatenate([a[uta], b[utb]]))
 
     def _parts(self, pred_box, m1, meas, dref, ud, dz):
         """Unmatched detections lying inside the predicted box of a track matched this frame are parts of
@@ -388,18 +418,20 @@ class Logic:
         low = det.score < cfg.high_score
         if low.any():  # ByteTrack: the confident boxes first; the others only confirm a track by overlap
             hi, lo = np.nonzero(~low)[0], np.nonzero(low)[0]
-            m1, ud, ut = associate_iou(pred_box, dref[hi], cfg.min_iou)
-            m1[:, 1], ud = hi[m1[:, 1]], hi[ud]
         else:
-            lo = np.zeros(0, np.int64)
-            m1, ud, ut = associate_iou(pred_box, dref, cfg.min_iou)
+            hi, lo = np.arange(len(dref)), np.zeros(0, np.int64)
+        m1, ud, ut = self._overlaps(pred_box, dref, hi)
         meas = dref[m1[:, 1]]  # the measured box of each match
         meas, ud, parts = self._parts(pred_box, m1, meas, dref, ud, dz)
+        lo_left = lo
         if len(lo) and len(ut):
-            ml, _, ut_l = associate_iou(pred_box[ut], dref[lo], cfg.low_min_iou)
+            ml, lo_l, ut_l = associate_iou(pred_box[ut], dref[lo], cfg.low_min_iou)
             if len(ml):
                 ml = np.stack([ut[ml[:, 0]], lo[ml[:, 1]]], 1)
-                m1, meas, ut = np.concatenate([m1, ml]), np.concatenate([meas, dref[ml[:, 1]]]), ut[ut_l]
+                m1, meas, ut, lo_left = np.concatenate([m1, ml]), np.concatenate([meas, dref[ml[:, 1]]]), ut[ut_l], lo[lo_l]
+        if cfg.low_parts and len(lo_left):  # a low-score box inside a matched track's box is a part of it too, not a new track
+            meas, _, parts_lo = self._parts(pred_box, m1, meas, dref, lo_left, dz)
+            parts = np.concatenate([parts, parts_lo])
         m2 = np.zeros((0, 2), np.int64)
         if len(ud) and len(ut):
             S_inv = self._innovation_inv()[ut]

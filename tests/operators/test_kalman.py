@@ -237,3 +237,35 @@ def test_far_size_ratio_keeps_the_distance_stage_to_boxes_of_the_track_size():
     frames[k] = dets_at(k * 0.1, [(-40.0 + 25.0 * k * 0.1, 1.2)], size_m=(1.0, 0.5), index=k)  # a small box beside
     assert drive(Config(far_size_ratio=2.0), frames)[k].measured.tolist() == [False]
     assert drive(Config(far_size_ratio=0.0), frames)[k].measured.tolist() == [True]
+
+
+def _merged(*ds):
+    b = np.concatenate([d.xyxy_ref for d in ds])
+    return type(ds[0])(ctx=ds[0].ctx, xyxy=b, xyxy_ref=b, score=np.concatenate([d.score for d in ds]), cls=np.zeros(len(b)))
+
+
+def test_a_held_track_takes_its_box_before_a_tentative_one_born_beside_it():
+    """ByteTrack's order (``confirmed_first``): a box 2 m ahead of a followed car, where a tentative
+    track was born on a second box the frame before, overlaps that track more (IoU 1 against 0.38)
+    but is the followed car's; matched jointly, the tentative track took it and the car's track coasted
+    (on the highway recording such a coast ran on at the old speed and entered the statistics)."""
+    x = [-40.0 + 2.5 * k for k in range(30)]
+    frames = straight(n=30)
+    frames[15] = _merged(dets_at(1.5, [(x[15], 0.0)], index=15), dets_at(1.5, [(x[15] + 4.5, 0.0)], index=15))
+    frames[16] = dets_at(1.6, [(x[16] + 2.0, 0.0)], index=16)
+    tr = drive(Config(), frames)
+    assert all(t.id.tolist() == [1] and t.measured.all() for t in tr[3:])
+    tr = drive(Config(confirmed_first=False), frames)
+    assert tr[16].id.tolist() == [1] and not tr[16].measured[0]
+
+
+def test_a_low_score_part_of_a_vehicle_is_part_of_its_box_not_a_new_track():
+    """A vehicle cut in two by a gantry whose rear half scores low (``low_parts``): the low half is a
+    part of the track's measured box as a confident one is, not a box that starts a track (with
+    ``low_starts`` it became a second vehicle, and the track's length halved)."""
+    frames = [_scored(_split(d), [0.9, 0.3]) if 15 <= k < 30 else d for k, d in enumerate(straight(speed=5.0))]
+    tr = drive(Config(), frames)
+    assert all(t.id.tolist() == [1] for t in tr[3:])
+    assert tr[29].xyxy[0, 2] - tr[29].xyxy[0, 0] > 0.85 * 45
+    tr = drive(Config(low_parts=False), frames)
+    assert len(tr[29]) == 2 and tr[29].xyxy[0, 2] - tr[29].xyxy[0, 0] < 0.5 * 45
