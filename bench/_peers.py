@@ -2,8 +2,8 @@
 
 ``python _peers.py NAME DETS.npz FRAMES FPS OUT.npz`` (called by :mod:`bench.trackers`): reads the
 boxes (``b{k}`` (N, 4) xyxy px, ``s{k}`` (N,) scores), feeds them frame by frame to the peer and
-writes ``r{k}`` (M, 5) rows of (id, x0, y0, x1, y1) and ``seconds``, the time spent in the peer's
-update alone. Imports only numpy and the peer: it runs in an environment without Harpy.
+writes ``r{k}`` (M, 5) rows of (id, x0, y0, x1, y1), ``seconds`` and ``cpu_seconds``, the wall and
+the CPU time (``time.process_time``: this process, all its threads) spent in the peer's update alone. Imports only numpy and the peer: it runs in an environment without Harpy.
 
 Every peer keeps a lost track for 1 s (``lost_track_buffer`` 30 is 1 s at any rate in trackers and
 supervision; ``hit_counter_max`` / ``max_age`` FPS frames in norfair / sort; norfair's
@@ -74,14 +74,15 @@ def main() -> int:
     name, dets, frames, fps, out = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4]), sys.argv[5]
     z = np.load(dets)
     update = make(name, fps)
-    spent, res = 0.0, {}
+    spent, cpu, res = 0.0, 0.0, {}
     for k in range(frames):
         b, s = z[f"b{k}"].astype(float), z[f"s{k}"].astype(float)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         r = update(b, s)
+        cpu += time.process_time() - c0
         spent += time.perf_counter() - t0
         res[f"r{k}"] = np.asarray(r, float).reshape(-1, 5)
-    np.savez(out, seconds=spent, **res)
+    np.savez(out, seconds=spent, cpu_seconds=cpu, **res)
     return 0
 
 

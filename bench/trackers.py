@@ -6,7 +6,10 @@ occlusion (``MISS_BASE + MISS_HIDDEN * (1 - visible)``, never found under ``MIN_
 box is moved and resized by Gaussian noise (``CENTRE_SIGMA`` / ``SIZE_SIGMA`` of its size), its
 score falls with occlusion, and about ``FALSE_PER_FRAME`` false boxes a frame are added (half
 anywhere, half beside a vehicle, where clutter grabs tracks), all from one seeded generator.
-Every tracker gets the same boxes; only its ``update()`` is timed; one run. The peers
+Every tracker gets the same boxes; only its ``update()`` is timed, in wall seconds and in CPU
+seconds of the process that runs it alone (``time.process_time``: every thread of that process,
+which does nothing else meanwhile; on a shared machine the wall time moves with the load, the CPU
+time far less); one run. The peers
 (:data:`PEERS`) are pip-installed into their own environments under ``bench/.cache/peer-*``
 (:data:`ENVS`; never runtime dependencies) and run there by :mod:`bench._peers`.
 
@@ -87,20 +90,22 @@ def make_detections(truth: list, wh: tuple[int, int], seed: int) -> list[tuple[n
     return out
 
 
-def run_harpy(dets, fps: float, gsd_m: float, wh, config=None) -> tuple[list[np.ndarray], float, dict]:
+def run_harpy(dets, fps: float, gsd_m: float, wh, config=None) -> tuple[list[np.ndarray], float, float, dict]:
     """Harpy's tracker (:class:`harpy.track.Tracker`, the code of ``harpy run``): per frame rows
-    (id, x0, y0, x1, y1), the seconds spent in update(), and the count of coasting boxes."""
+    (id, x0, y0, x1, y1), the wall seconds and the CPU seconds (this process's, all its threads)
+    spent in update(), and the count of coasting boxes."""
     from harpy.track import Tracker
 
     trk = Tracker(gsd_m, wh, config)
-    res, spent, coasting = [], 0.0, 0
+    res, spent, cpu, coasting = [], 0.0, 0.0, 0
     for k, (b, s) in enumerate(dets):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = trk.update(b, s, t_ns=int(round(k * 1e9 / fps)))
+        cpu += time.process_time() - c0
         spent += time.perf_counter() - t0
         coasting += int(out.coasting.sum())
         res.append(np.concatenate([out.id[:, None].astype(float), out.xyxy], 1))
-    return res, spent, {"coasting_boxes": coasting}
+    return res, spent, cpu, {"coasting_boxes": coasting}
 
 
 def ensure_env(env: str) -> Path:
@@ -115,7 +120,7 @@ def ensure_env(env: str) -> Path:
     return py
 
 
-def run_peers(dets, fps: float, names: list[str]) -> dict[str, tuple[list[np.ndarray], float]]:
+def run_peers(dets, fps: float, names: list[str]) -> dict[str, tuple[list[np.ndarray], float, float]]:
     """Each peer of ``names`` in the peers' environment (:mod:`bench._peers`) on the same boxes."""
     work = CACHE / "trackers" / "io"
     work.mkdir(parents=True, exist_ok=True)
@@ -127,7 +132,7 @@ def run_peers(dets, fps: float, names: list[str]) -> dict[str, tuple[list[np.nda
         subprocess.run([str(ensure_env(PEERS[name])), "-P", str(ROOT / "_peers.py"), name, str(work / "dets.npz"), str(len(dets)), f"{fps:g}",
                         str(res)], check=True)
         z = np.load(res)
-        out[name] = ([z[f"r{k}"] for k in range(len(dets))], float(z["seconds"]))
+        out[name] = ([z[f"r{k}"] for k in range(len(dets))], float(z["seconds"]), float(z["cpu_seconds"]))
     return out
 
 
@@ -160,6 +165,12 @@ def score(truth: list, res: list[np.ndarray]) -> dict:
     return {"hota": 100 * float(np.mean(hota["HOTA"])), "mota": 100 * float(clear["MOTA"]),
             "idf1": 100 * float(ident["IDF1"]), "id_switches": int(clear["IDSW"]), "false_positives": int(clear["CLR_FP"]),
             "misses": int(clear["CLR_FN"]), "tracks": len(tr_map)}
+
+
+def _speed(frames: int, wall_s: float, cpu_s: float) -> dict:
+    """Frames per wall second and per CPU-second of update() alone. On a shared machine the wall
+    figure moves with the load (a tracker waits for a core); the CPU time is the work it did."""
+    return {"fps": frames / wall_s, "cpu_fps": frames / cpu_s, "wall_s": wall_s, "cpu_s": cpu_s}
 
 
 LABELS = {"harpy": "Harpy (`harpy.track.Tracker`, defaults)", "norfair": "norfair 2.3 (IoU)",
@@ -196,11 +207,11 @@ def main(argv=None) -> int:
     names = a.only.split(",")
     results = {}
     if "harpy" in names:
-        res, sec, extra = run_harpy(dets, fps, gsd, wh, cfg)
-        results["harpy"] = {**score(truth, res), "fps": len(dets) / sec, **extra}
+        res, sec, cpu, extra = run_harpy(dets, fps, gsd, wh, cfg)
+        results["harpy"] = {**score(truth, res), **_speed(len(dets), sec, cpu), **extra}
     peers = [n for n in names if n != "harpy"]
-    for name, (res, sec) in run_peers(dets, fps, peers).items() if peers else ():
-        results[name] = {**score(truth, res), "fps": len(dets) / sec}
+    for name, (res, sec, cpu) in run_peers(dets, fps, peers).items() if peers else ():
+        results[name] = {**score(truth, res), **_speed(len(dets), sec, cpu)}
     n_det = sum(len(b) for b, _ in dets)
     head = (f"{Path(a.log).name} ({src.get('scenario')}, seed {src.get('seed')}, {fps:g} fps, {wh[0]}x{wh[1]}), detections "
             f"seed {a.seed}: {len(truth)} frames, {n_det} detections, GSD {gsd:.3f} m/px")
@@ -208,12 +219,13 @@ def main(argv=None) -> int:
         print(json.dumps({"data": head, "results": results}, indent=2, sort_keys=True))
         return 0
     print(head + (f"; Harpy with {', '.join(a.set)}" if a.set else ""))
-    print("| tracker | HOTA | MOTA | IDF1 | ID switches | false positives | misses | frames/s (update() only) |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| tracker | HOTA | MOTA | IDF1 | ID switches | false positives | misses | frames per CPU-second | "
+          "frames/s (wall) |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for name in sorted(results, key=lambda n: -results[n]["hota"]):
         r = results[name]
         print(f"| {LABELS[name]} | {r['hota']:.1f} | {r['mota']:.1f} | {r['idf1']:.1f} | {r['id_switches']} | "
-              f"{r['false_positives']} | {r['misses']} | {r['fps']:.0f} |")
+              f"{r['false_positives']} | {r['misses']} | {r['cpu_fps']:.0f} | {r['fps']:.0f} |")
     return 0
 
 

@@ -70,6 +70,23 @@ def overlapping_pairs(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndar
     return ii, jj
 
 
+#: below this many track x detection pairs the full IoU matrix is cheaper than finding the overlapping pairs
+#: (the same pairs and the same IoUs: every pair outside :func:`overlapping_pairs` has IoU 0)
+DENSE_PAIRS = 4096
+
+
+def candidate_pairs(a: np.ndarray, b: np.ndarray, min_iou: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(i, j, IoU) of the pairs of boxes of ``a`` and ``b`` with IoU >= ``min_iou`` > 0, by i then j."""
+    if len(a) * len(b) <= DENSE_PAIRS:
+        iou = iou_batch(a, b)
+        ii, jj = np.nonzero(iou >= min_iou)
+        return ii, jj, iou[ii, jj]
+    ii, jj = overlapping_pairs(a, b)
+    iou = _iou_pairs(a[ii], b[jj])
+    ok = iou >= min_iou
+    return ii[ok], jj[ok], iou[ok]
+
+
 def area(a: np.ndarray) -> np.ndarray:
     """Area of xyxy boxes (..., 4)."""
     return (a[..., 2] - a[..., 0]) * (a[..., 3] - a[..., 1])
@@ -78,9 +95,14 @@ def area(a: np.ndarray) -> np.ndarray:
 def intersection(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Intersection area of xyxy boxes (..., 4), broadcast: paired boxes (K, 4) with (K, 4), or every
     box with every other through ``a[:, None]`` and ``b[None]``."""
-    w = np.clip(np.minimum(a[..., 2], b[..., 2]) - np.maximum(a[..., 0], b[..., 0]), 0, None)
-    h = np.clip(np.minimum(a[..., 3], b[..., 3]) - np.maximum(a[..., 1], b[..., 1]), 0, None)
-    return w * h
+    w = np.minimum(a[..., 2], b[..., 2])
+    w -= np.maximum(a[..., 0], b[..., 0])
+    h = np.minimum(a[..., 3], b[..., 3])
+    h -= np.maximum(a[..., 1], b[..., 1])
+    np.maximum(w, 0.0, out=w)  # np.clip's dispatch costs more than the arithmetic on a few boxes
+    np.maximum(h, 0.0, out=h)
+    w *= h
+    return w
 
 
 def _iou_pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -110,8 +132,10 @@ def _solve_sparse(ii: np.ndarray, jj: np.ndarray, cost: np.ndarray, n: int, m: i
         r, k = linear_sum_assignment(sub)
         keep = ok[r, k]
         r1, k1 = np.concatenate([r1, rows[r[keep]]]), np.concatenate([k1, cols[k[keep]]])
-    o = np.argsort(r1, kind="stable")
-    return np.stack([r1[o], k1[o]], 1).astype(np.int64)
+    o = r1.argsort(kind="stable")
+    out = np.empty((len(o), 2), np.int64)
+    out[:, 0], out[:, 1] = r1[o], k1[o]
+    return out
 
 
 def unmatched(n: int, matched: np.ndarray) -> np.ndarray:
@@ -121,16 +145,33 @@ def unmatched(n: int, matched: np.ndarray) -> np.ndarray:
     return np.nonzero(free)[0]
 
 
-def associate_iou(tracks_xyxy: np.ndarray, dets_xyxy: np.ndarray, min_iou: float):
-    """Stage 1. Returns (matches (K, 2) [track, det], unmatched dets, unmatched tracks).
+def associate_iou(tracks_xyxy: np.ndarray, dets_xyxy: np.ndarray, min_iou: float, first: np.ndarray | None = None):
+    """Stage 1. Returns (matches (K, 2) [track, det] by track, unmatched dets, unmatched tracks).
 
     With ``min_iou`` > 0 only boxes whose x intervals overlap are scored (:func:`overlapping_pairs`):
-    the same assignment as over the full IoU matrix, at a fraction of its cost with many boxes."""
-    if min_iou > 0:
-        ii, jj = overlapping_pairs(tracks_xyxy, dets_xyxy)
-        iou = _iou_pairs(tracks_xyxy[ii], dets_xyxy[jj])
-        ok = iou >= min_iou
-        m = _solve_sparse(ii[ok], jj[ok], 1.0 - iou[ok], len(tracks_xyxy), len(dets_xyxy))
+    the same assignment as over the full IoU matrix, at a fraction of its cost with many boxes.
+    ``first`` (N,) bool: those tracks are matched first, the others on the detections they left
+    (the IoUs are computed once for both)."""
+    n, k = len(tracks_xyxy), len(dets_xyxy)
+    if first is not None and min_iou > 0:
+        ii, jj, iou = candidate_pairs(tracks_xyxy, dets_xyxy, min_iou)
+        cost = 1.0 - iou
+        f = first[ii]
+        m1 = _solve_sparse(ii[f], jj[f], cost[f], n, k)
+        taken = np.zeros(k, bool)
+        taken[m1[:, 1]] = True
+        g = ~f & ~taken[jj]
+        m = np.concatenate([m1, _solve_sparse(ii[g], jj[g], cost[g], n, k)])
+        m = m[np.argsort(m[:, 0], kind="stable")]
+    elif first is not None:
+        a, b = np.nonzero(first)[0], np.nonzero(~first)[0]
+        ma, uda, _ = associate_iou(tracks_xyxy[a], dets_xyxy, min_iou)
+        mb, _, _ = associate_iou(tracks_xyxy[b], dets_xyxy[uda], min_iou)
+        m = np.concatenate([np.stack([a[ma[:, 0]], ma[:, 1]], 1), np.stack([b[mb[:, 0]], uda[mb[:, 1]]], 1)])
+        m = m[np.argsort(m[:, 0], kind="stable")]
+    elif min_iou > 0:
+        ii, jj, iou = candidate_pairs(tracks_xyxy, dets_xyxy, min_iou)
+        m = _solve_sparse(ii, jj, 1.0 - iou, n, k)
     else:
         iou = iou_batch(tracks_xyxy, dets_xyxy)
         m = assign(1.0 - iou, iou >= min_iou)

@@ -35,7 +35,7 @@ from harpy.schemas.messages import Detections, Tracks
 from harpy.streams.errors import BadInput, fmt_time
 from harpy.streams.validate import Limit, checked
 
-from .associate import area, assign, associate_distance, associate_iou, intersection, overlapping_pairs, unmatched
+from .associate import DENSE_PAIRS, area, assign, associate_distance, associate_iou, intersection, overlapping_pairs, unmatched
 
 _FIELDS = ("id", "X", "P", "wh", "hits", "last_meas_ns", "born_ns", "confirmed", "hd", "cls", "x0")
 _POOL = ("pool_id", "pool_X", "pool_wh", "pool_ns", "pool_hits", "pool_life", "pool_went")
@@ -201,11 +201,9 @@ class Logic:
         A += dt * (B + Bt) + dt * dt * C  # uses B and C before they change
         B += dt * C
         Bt += dt * C
-        i = np.arange(2)
-        A[:, i, i] += q * dt ** 3 / 3
-        B[:, i, i] += q * dt ** 2 / 2
-        Bt[:, i, i] += q * dt ** 2 / 2
-        C[:, i, i] += q * dt
+        # Q (white-noise acceleration) in one broadcast add: its zeros leave P's other entries as they are
+        a, b, c = q * dt ** 3 / 3, q * dt ** 2 / 2, q * dt
+        P += np.array([[a, 0, b, 0], [0, a, 0, b], [b, 0, c, 0], [0, b, 0, c]])
 
     def _innovation_inv(self) -> np.ndarray:
         return _inv2(self.st.P[:, :2, :2] + self.cfg.meas_sigma_m ** 2 * np.eye(2))
@@ -228,17 +226,10 @@ class Logic:
         det] by track, unmatched detections, unmatched tracks), indices into ``pred_box`` and ``dref``."""
         st, cfg = self.st, self.cfg
         held = st.confirmed | (st.hits >= cfg.min_hits)
-        if not cfg.confirmed_first or held.all() or not held.any():
-            m, ud, ut = associate_iou(pred_box, dref[cand], cfg.min_iou)
-            m[:, 1] = cand[m[:, 1]]
-            return m, cand[ud], ut
-        a, b = np.nonzero(held)[0], np.nonzero(~held)[0]
-        ma, uda, uta = associate_iou(pred_box[a], dref[cand], cfg.min_iou)
-        rest = cand[uda]
-        mb, udb, utb = associate_iou(pred_box[b], dref[rest], cfg.min_iou)
-        m = np.concatenate([np.stack([a[ma[:, 0]], cand[ma[:, 1]]], 1), np.stack([b[mb[:, 0]], rest[mb[:, 1]]], 1)])
-        m = m[np.argsort(m[:, 0], kind="stable")]
-        return m, rest[udb], np.sort(np.concatenate([a[uta], b[utb]]))
+        first = None if not cfg.confirmed_first or held.all() or not held.any() else held
+        m, ud, ut = associate_iou(pred_box, dref[cand], cfg.min_iou, first)
+        m[:, 1] = cand[m[:, 1]]
+        return m, cand[ud], ut
 
     def _parts(self, pred_box, m1, meas, dref, ud, dz):
         """Unmatched detections lying inside the predicted box of a track matched this frame are parts of
@@ -251,8 +242,13 @@ class Logic:
         # matched tracks x unmatched detections (few): the share of each detection inside each box
         bt, bd = pred_box[m1[:, 0]], dref[ud]
         inside = intersection(bt[:, None], bd[None]) / np.maximum(area(bd), 1e-9)
-        if cfg.axis_m > 0:
-            inside[~self._on_axis(m1[:, 0], dz[ud])] = 0.0  # dz: the detections' ground centres
+        deep = inside > cfg.part_inside
+        if not deep.any():
+            return meas, ud, none
+        if cfg.axis_m > 0:  # only where it could decide: a share at most part_inside makes no part anyway
+            r, c = np.nonzero(deep)
+            off = ~self._on_axis_pairs(m1[r, 0], dz[ud[c]])  # dz: the detections' ground centres
+            inside[r[off], c[off]] = 0.0
         # each part to the one track it lies deepest in (ties: the first match)
         rows = inside.argmax(0)
         jj_s = np.nonzero(inside[rows, np.arange(len(ud))] > cfg.part_inside)[0]
@@ -268,14 +264,15 @@ class Logic:
         left[jj_s] = False
         return meas, ud[left], ud[jj_s]
 
-    def _on_axis(self, rows: np.ndarray, pts: np.ndarray) -> np.ndarray:
-        """(len(rows), len(pts)): does each point (ground m) lie within ``axis_m`` of the axis of the
-        track in each row? True where the track has no heading yet (the box test alone decides)."""
+    def _on_axis_pairs(self, rows: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        """(K,): does each point (ground m) lie within ``axis_m`` of the axis of the track of its own row
+        (the line through it along its last heading)? True where the track has no heading yet (the box
+        test alone decides)."""
         st = self.st
         h = st.hd[rows]
-        d = pts[None, :, :] - st.X[rows, None, :2]
-        lateral = np.abs(d[..., 0] * h[:, None, 1] - d[..., 1] * h[:, None, 0])
-        return (lateral <= self.cfg.axis_m) | ~h.any(1)[:, None]
+        d = pts - st.X[rows, :2]
+        lateral = np.abs(d[:, 0] * h[:, 1] - d[:, 1] * h[:, 0])
+        return (lateral <= self.cfg.axis_m) | ~h.any(1)
 
     def _duplicates(self, c_ref: np.ndarray, measured: np.ndarray, t_ns: int) -> np.ndarray:
         """Tracks on the same vehicle as another (their boxes overlap by more than ``dup_overlap`` of
@@ -289,18 +286,27 @@ class Logic:
         if len(st.id) < 2:
             return drop
         box = np.concatenate([c_ref - st.wh / 2, c_ref + st.wh / 2], 1)
-        i, j = overlapping_pairs(box, box)
-        i, j = i[i < j], j[i < j]
+        sizes = st.wh[:, 0] * st.wh[:, 1]
+        n = len(box)
+        if n * n <= DENSE_PAIRS:
+            # every pair at once, in overlapping_pairs' order (by i, then by the other box's left edge)
+            order = box[:, 0].argsort(kind="stable")
+            bo = box[order]
+            over = intersection(box[:, None], bo[None]) / np.maximum(np.minimum(sizes[:, None], sizes[order][None]), 1e-9)
+            over[~(np.arange(n)[:, None] < order[None])] = 0.0
+            i, k = np.nonzero(over > cfg.dup_overlap)
+            j, over = order[k], over[i, k]
+        else:
+            i, j = overlapping_pairs(box, box)
+            i, j = i[i < j], j[i < j]
+            over = intersection(box[i], box[j]) / np.maximum(np.minimum(sizes[i], sizes[j]), 1e-9)
         if not len(i):
             return drop
-        sizes = np.prod(st.wh, 1)
-        over = intersection(box[i], box[j]) / np.maximum(np.minimum(sizes[i], sizes[j]), 1e-9)
         sel = over > cfg.dup_overlap
         if cfg.axis_m > 0 and sel.any():  # beside each other on a diagonal road: two vehicles
             k = np.nonzero(sel)[0]
             pi, qj = i[k], j[k]
-            near = np.array([self._on_axis(np.array([a]), st.X[[b], :2])[0, 0] and self._on_axis(np.array([b]), st.X[[a], :2])[0, 0]
-                             for a, b in zip(pi.tolist(), qj.tolist())], bool)
+            near = self._on_axis_pairs(pi, st.X[qj, :2]) & self._on_axis_pairs(qj, st.X[pi, :2])
             sel[k[~near]] = False
         for p, q in zip(i[sel].tolist(), j[sel].tolist()):
             if drop[p] or drop[q]:

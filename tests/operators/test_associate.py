@@ -39,3 +39,29 @@ def test_far_apart_boxes_never_match():
 def test_empty_inputs():
     m, ud, ut = associate_iou(np.zeros((0, 4)), np.array([[0, 0, 1, 1]], float), 0.3)
     assert len(m) == 0 and ud.tolist() == [0] and len(ut) == 0
+
+
+@pytest.mark.parametrize("n", [5, 20, 120])  # 5 x 5 and 20 x 20: the full matrix; 120 x 120: the overlapping pairs
+def test_the_pairs_route_is_the_full_matrix_assignment(n, monkeypatch):
+    from harpy.operators import associate
+    from harpy.operators.associate import assign
+
+    rng = np.random.default_rng(n)
+    c = rng.uniform(0, 600, (n, 2))
+    a = np.concatenate([c - 10, c + 10], 1)
+    b = a + rng.normal(0, 6, a.shape)
+    iou = iou_batch(a, b)
+    want = assign(1.0 - iou, iou >= 0.15)
+    for dense in (0, 10 ** 9):  # the pairs route, the full matrix
+        monkeypatch.setattr(associate, "DENSE_PAIRS", dense)
+        assert associate_iou(a, b, 0.15)[0].tolist() == want.tolist()
+
+
+def test_first_tracks_take_their_boxes_before_the_others():
+    a = np.array([[0, 0, 10, 10], [4, 0, 14, 10]], float)  # track 1 sits on the box; track 0 overlaps it less
+    b = np.array([[4, 0, 14, 10]], float)
+    assert associate_iou(a, b, 0.15)[0].tolist() == [[1, 0]]
+    m, ud, ut = associate_iou(a, b, 0.15, first=np.array([True, False]))
+    assert m.tolist() == [[0, 0]] and ud.tolist() == [] and ut.tolist() == [1]
+    m, _, _ = associate_iou(a, b, 0.0, first=np.array([True, False]))  # the full-matrix route too
+    assert m.tolist() == [[0, 0]]
