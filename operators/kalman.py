@@ -4,7 +4,8 @@ in ground metres; the paper's occlusion handling.
 Call once per frame, even with no detections (STYLE.md, after SORT). Per frame:
 
 1. predict every track to the frame's log time (white-noise acceleration ``accel_sigma``);
-2. :mod:`operators.associate` matches detections to predictions (IoU, then gated distance);
+2. :mod:`operators.associate` matches detections to predictions (IoU, the tracks held first and the
+   tentative ones on what they left; then gated distance);
 3. matched tracks are corrected with the detection's ground centre (``meas_sigma_m``);
 4. unmatched detections start tentative tracks; a track is confirmed after ``min_hits``
    detections; a tentative track that misses is dropped; a confirmed track that loses its
@@ -34,7 +35,7 @@ from harpy.schemas.messages import Detections, Tracks
 from harpy.streams.errors import BadInput, fmt_time
 from harpy.streams.validate import Limit, checked
 
-from .associate import area, assign, associate_distance, associate_iou, intersection, overlapping_pairs, unmatched
+from .associate import DENSE_PAIRS, area, assign, associate_distance, associate_iou, intersection, overlapping_pairs, unmatched
 
 _FIELDS = ("id", "X", "P", "wh", "hits", "last_meas_ns", "born_ns", "confirmed", "hd", "cls", "x0")
 _POOL = ("pool_id", "pool_X", "pool_wh", "pool_ns", "pool_hits", "pool_life", "pool_went")
@@ -56,7 +57,8 @@ REID_CHI2 = 9.21  # a new track's velocity against an ended one's: chi-square, 2
     "reid_m": Limit(0, 100, lo_open=True, unit="m"), "reid_spread": Limit(0, 10),
     "reid_size": Limit(1, 100, lo_open=True), "reid_dv_mps": Limit(0, 100, lo_open=True, unit="m/s"),
     "reid_hold_s": Limit(0, 60, unit="s"), "reid_drove_m": Limit(0, 1000, unit="m"),
-    "reid_queue_s": Limit(0, 3600, unit="s"), "low_starts": Limit(kind="bool"),
+    "reid_queue_s": Limit(0, 3600, unit="s"), "low_starts": Limit(kind="bool"), "confirmed_first": Limit(kind="bool"),
+    "low_parts": Limit(kind="bool"),
 })
 @dataclass(frozen=True)
 class Config:
@@ -92,7 +94,13 @@ class Config:
     uncertainty; for a moving one plus ``reid_spread`` of its speed); ``reid_hold_s``: a new track
     that may be a standing ended one is confirmed only this old, when its velocity tells a parked car
     from one driving past it; ``reid_drove_m``, ``reid_queue_s``: a track that went this far and stood
-    at its end (traffic in a queue, which drives on) is looked for only this long."""
+    at its end (traffic in a queue, which drives on) is looked for only this long; ``confirmed_first``:
+    in the IoU stage the held tracks (confirmed, or waiting on re-identification) take their boxes
+    first and the tentative ones match what they left (ByteTrack's order; off: one joint assignment,
+    where a track born the frame before on a second box of a vehicle could take the vehicle's box from
+    its own track); ``low_parts``: a box under ``high_score`` that matched no track and lies inside a
+    matched track's box is a part of that vehicle (as ``part_inside`` for confident boxes), never a
+    new track."""
 
     min_iou: float = 0.15
     chi2_gate: float = 16.0
@@ -121,6 +129,8 @@ class Config:
     reid_drove_m: float = 10.0
     reid_queue_s: float = 5.0
     low_starts: bool = True
+    confirmed_first: bool = True
+    low_parts: bool = True
 
     def build(self, state: "State | None") -> "Logic":
         return Logic(self, state or State())
@@ -191,11 +201,9 @@ class Logic:
         A += dt * (B + Bt) + dt * dt * C  # uses B and C before they change
         B += dt * C
         Bt += dt * C
-        i = np.arange(2)
-        A[:, i, i] += q * dt ** 3 / 3
-        B[:, i, i] += q * dt ** 2 / 2
-        Bt[:, i, i] += q * dt ** 2 / 2
-        C[:, i, i] += q * dt
+        # Q (white-noise acceleration) in one broadcast add: its zeros leave P's other entries as they are
+        a, b, c = q * dt ** 3 / 3, q * dt ** 2 / 2, q * dt
+        P += np.array([[a, 0, b, 0], [0, a, 0, b], [b, 0, c, 0], [0, b, 0, c]])
 
     def _innovation_inv(self) -> np.ndarray:
         return _inv2(self.st.P[:, :2, :2] + self.cfg.meas_sigma_m ** 2 * np.eye(2))
@@ -210,6 +218,19 @@ class Logic:
         st.X[idx] += (K @ nu[:, :, None])[:, :, 0]
         st.P[idx] = P - K @ P[:, :2, :]  # (I - K H) P with H = [I 0]
 
+    def _overlaps(self, pred_box: np.ndarray, dref: np.ndarray, cand: np.ndarray):
+        """Stage 1 (IoU) of the detections ``cand`` (indices into ``dref``). With ``confirmed_first`` the
+        tracks that are held (confirmed, or waiting on re-identification) take their boxes first and
+        the tentative ones match what they left (ByteTrack's order): a box that a tentative track born
+        on one half of a vehicle overlaps more is still the held track's. Returns (matches [track,
+        det] by track, unmatched detections, unmatched tracks), indices into ``pred_box`` and ``dref``."""
+        st, cfg = self.st, self.cfg
+        held = st.confirmed | (st.hits >= cfg.min_hits)
+        first = None if not cfg.confirmed_first or held.all() or not held.any() else held
+        m, ud, ut = associate_iou(pred_box, dref[cand], cfg.min_iou, first)
+        m[:, 1] = cand[m[:, 1]]
+        return m, cand[ud], ut
+
     def _parts(self, pred_box, m1, meas, dref, ud, dz):
         """Unmatched detections lying inside the predicted box of a track matched this frame are parts of
         its vehicle (a gantry or a bridge cuts a vehicle in two): its measurement becomes the union
@@ -221,8 +242,13 @@ class Logic:
         # matched tracks x unmatched detections (few): the share of each detection inside each box
         bt, bd = pred_box[m1[:, 0]], dref[ud]
         inside = intersection(bt[:, None], bd[None]) / np.maximum(area(bd), 1e-9)
-        if cfg.axis_m > 0:
-            inside[~self._on_axis(m1[:, 0], dz[ud])] = 0.0  # dz: the detections' ground centres
+        deep = inside > cfg.part_inside
+        if not deep.any():
+            return meas, ud, none
+        if cfg.axis_m > 0:  # only where it could decide: a share at most part_inside makes no part anyway
+            r, c = np.nonzero(deep)
+            off = ~self._on_axis_pairs(m1[r, 0], dz[ud[c]])  # dz: the detections' ground centres
+            inside[r[off], c[off]] = 0.0
         # each part to the one track it lies deepest in (ties: the first match)
         rows = inside.argmax(0)
         jj_s = np.nonzero(inside[rows, np.arange(len(ud))] > cfg.part_inside)[0]
@@ -238,14 +264,15 @@ class Logic:
         left[jj_s] = False
         return meas, ud[left], ud[jj_s]
 
-    def _on_axis(self, rows: np.ndarray, pts: np.ndarray) -> np.ndarray:
-        """(len(rows), len(pts)): does each point (ground m) lie within ``axis_m`` of the axis of the
-        track in each row? True where the track has no heading yet (the box test alone decides)."""
+    def _on_axis_pairs(self, rows: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        """(K,): does each point (ground m) lie within ``axis_m`` of the axis of the track of its own row
+        (the line through it along its last heading)? True where the track has no heading yet (the box
+        test alone decides)."""
         st = self.st
         h = st.hd[rows]
-        d = pts[None, :, :] - st.X[rows, None, :2]
-        lateral = np.abs(d[..., 0] * h[:, None, 1] - d[..., 1] * h[:, None, 0])
-        return (lateral <= self.cfg.axis_m) | ~h.any(1)[:, None]
+        d = pts - st.X[rows, :2]
+        lateral = np.abs(d[:, 0] * h[:, 1] - d[:, 1] * h[:, 0])
+        return (lateral <= self.cfg.axis_m) | ~h.any(1)
 
     def _duplicates(self, c_ref: np.ndarray, measured: np.ndarray, t_ns: int) -> np.ndarray:
         """Tracks on the same vehicle as another (their boxes overlap by more than ``dup_overlap`` of
@@ -259,18 +286,27 @@ class Logic:
         if len(st.id) < 2:
             return drop
         box = np.concatenate([c_ref - st.wh / 2, c_ref + st.wh / 2], 1)
-        i, j = overlapping_pairs(box, box)
-        i, j = i[i < j], j[i < j]
+        sizes = st.wh[:, 0] * st.wh[:, 1]
+        n = len(box)
+        if n * n <= DENSE_PAIRS:
+            # every pair at once, in overlapping_pairs' order (by i, then by the other box's left edge)
+            order = box[:, 0].argsort(kind="stable")
+            bo = box[order]
+            over = intersection(box[:, None], bo[None]) / np.maximum(np.minimum(sizes[:, None], sizes[order][None]), 1e-9)
+            over[~(np.arange(n)[:, None] < order[None])] = 0.0
+            i, k = np.nonzero(over > cfg.dup_overlap)
+            j, over = order[k], over[i, k]
+        else:
+            i, j = overlapping_pairs(box, box)
+            i, j = i[i < j], j[i < j]
+            over = intersection(box[i], box[j]) / np.maximum(np.minimum(sizes[i], sizes[j]), 1e-9)
         if not len(i):
             return drop
-        sizes = np.prod(st.wh, 1)
-        over = intersection(box[i], box[j]) / np.maximum(np.minimum(sizes[i], sizes[j]), 1e-9)
         sel = over > cfg.dup_overlap
         if cfg.axis_m > 0 and sel.any():  # beside each other on a diagonal road: two vehicles
             k = np.nonzero(sel)[0]
             pi, qj = i[k], j[k]
-            near = np.array([self._on_axis(np.array([a]), st.X[[b], :2])[0, 0] and self._on_axis(np.array([b]), st.X[[a], :2])[0, 0]
-                             for a, b in zip(pi.tolist(), qj.tolist())], bool)
+            near = self._on_axis_pairs(pi, st.X[qj, :2]) & self._on_axis_pairs(qj, st.X[pi, :2])
             sel[k[~near]] = False
         for p, q in zip(i[sel].tolist(), j[sel].tolist()):
             if drop[p] or drop[q]:
@@ -388,18 +424,20 @@ class Logic:
         low = det.score < cfg.high_score
         if low.any():  # ByteTrack: the confident boxes first; the others only confirm a track by overlap
             hi, lo = np.nonzero(~low)[0], np.nonzero(low)[0]
-            m1, ud, ut = associate_iou(pred_box, dref[hi], cfg.min_iou)
-            m1[:, 1], ud = hi[m1[:, 1]], hi[ud]
         else:
-            lo = np.zeros(0, np.int64)
-            m1, ud, ut = associate_iou(pred_box, dref, cfg.min_iou)
+            hi, lo = np.arange(len(dref)), np.zeros(0, np.int64)
+        m1, ud, ut = self._overlaps(pred_box, dref, hi)
         meas = dref[m1[:, 1]]  # the measured box of each match
         meas, ud, parts = self._parts(pred_box, m1, meas, dref, ud, dz)
+        lo_left = lo
         if len(lo) and len(ut):
-            ml, _, ut_l = associate_iou(pred_box[ut], dref[lo], cfg.low_min_iou)
+            ml, lo_l, ut_l = associate_iou(pred_box[ut], dref[lo], cfg.low_min_iou)
             if len(ml):
                 ml = np.stack([ut[ml[:, 0]], lo[ml[:, 1]]], 1)
-                m1, meas, ut = np.concatenate([m1, ml]), np.concatenate([meas, dref[ml[:, 1]]]), ut[ut_l]
+                m1, meas, ut, lo_left = np.concatenate([m1, ml]), np.concatenate([meas, dref[ml[:, 1]]]), ut[ut_l], lo[lo_l]
+        if cfg.low_parts and len(lo_left):  # a low-score box inside a matched track's box is a part of it too, not a new track
+            meas, _, parts_lo = self._parts(pred_box, m1, meas, dref, lo_left, dz)
+            parts = np.concatenate([parts, parts_lo])
         m2 = np.zeros((0, 2), np.int64)
         if len(ud) and len(ut):
             S_inv = self._innovation_inv()[ut]
