@@ -307,6 +307,7 @@ def _parser() -> argparse.ArgumentParser:
     _export_parser(sub)
     _track_args(sub)
     _batch_parser(sub)
+    _adapt_parser(sub)
     d = sub.add_parser("demo", help="the default recording end to end: info, truth windows (and the pipeline, when built)")
     d.add_argument("-o", dest="out", default="demo", metavar="DIR", help="output folder (default ./demo)")
     return p
@@ -717,6 +718,66 @@ def _track(a) -> int:
     return 0
 
 
+# --- harpy adapt (issue #11 item 3; harpy/detector/adapt.py): the detector fine-tuned to one flight, no labels ---
+
+def _adapt_parser(sub) -> None:
+    a = sub.add_parser("adapt", help="fine-tune the detector to one flight (or stills) without labels: pseudo-labels "
+                       "from the chain's own tracks, a few minutes on CPU, an ONNX file for harpy run --detector",
+                       description="Adapt Harpy's detector to the user's own flight without labels: the boxes of "
+                       "the tracks that moved consistently on the carriageway (interpolated through the frames "
+                       "where the detector missed them) are vehicles, standing detections the road step left out "
+                       "(roofs, furniture) are background, the motion detector on the stabilised hover cross-checks "
+                       "the moving tracks; then a short fine-tune on CPU (one thread) from the base model. With "
+                       "--images: stills, the base's detections that agree under flips and scales. Writes MODEL.onnx "
+                       "(harpy run LOG --detector MODEL.onnx) with its provenance in its metadata (adapt) and in "
+                       "MODEL.json. Needs the optional train extra (torch). Deterministic for a seed.")
+    a.add_argument("log", nargs="?", metavar="LOG", help="the flight's MCAP log")
+    a.add_argument("-o", dest="out", required=True, metavar="MODEL.onnx")
+    a.add_argument("--images", nargs="+", metavar="DIR", help="adapt on stills instead of a flight (DIR or DIR/images; "
+                   "labels, if any, are not read)")
+    a.add_argument("--detector", help="the base model: harpy (default), harpy-real or a MODEL.onnx of harpy.detector.train")
+    a.add_argument("--run", metavar="RUNDIR", help="a harpy run folder of LOG made with that detector (default: "
+                   "run the chain here)")
+    a.add_argument("--end", type=float, metavar="S", help="learn from the flight up to here only, s from the first frame")
+    a.add_argument("--steps", type=int, default=400, help="fine-tune steps (default 400: a few minutes)")
+    a.add_argument("--batch", type=int, default=16, help="crops of 256 px a step (default 16)")
+    a.add_argument("--lr", type=float, default=5e-4, help="peak learning rate (default 5e-4)")
+    a.add_argument("--seed", type=int, default=0)
+    a.add_argument("--no-motion", action="store_true", help="skip the motion detector's cross-check (a moving camera)")
+
+
+FLAGS["adapt"] = {
+    "steps": ("--steps", Limit(1, 100_000, kind="int", what="fine-tune steps")),
+    "batch": ("--batch", Limit(1, 256, kind="int", what="crops a step")),
+    "lr": ("--lr", Limit(1e-6, 0.1, what="learning rate")),
+    "seed": ("--seed", Limit(0, 2 ** 31 - 1, kind="int", what="seed")),
+    "end": ("--end", Limit(0.1, 1e7, optional=True, unit="s", what="end of the flight learnt from")),
+}
+
+
+def _adapt(a) -> int:
+    from harpy.detector import adapt
+
+    if (a.log is None) == (a.images is None):
+        raise BadArgument("give a flight's LOG or --images DIR, one of them")
+    if a.images and (a.run or a.end is not None or a.no_motion):
+        raise BadArgument("--run, --end and --no-motion are for a flight's LOG, not --images")
+    if not a.out.endswith(".onnx"):
+        raise BadArgument(f"-o {a.out}: give a MODEL.onnx path")
+    say = lambda s: print(f"harpy adapt: {s}", file=sys.stderr, flush=True)  # noqa: E731
+    if a.images:
+        prov = adapt.adapt_images([Path(d) for d in a.images], Path(a.out), a.detector, a.steps, a.seed, a.batch, a.lr,
+                                  say=say)
+    else:
+        prov = adapt.adapt_log(Path(a.log), Path(a.out), a.detector, Path(a.run) if a.run else None, a.end, a.steps,
+                               a.seed, a.batch, a.lr, motion=not a.no_motion, say=say)
+    pl_ = prov["pseudo_labels"]
+    print(f"{a.out}: adapted from {prov['base']['file']} in {prov['steps']} steps (seed {prov['seed']}) on "
+          f"{pl_.get('frames', pl_.get('images'))} images, {pl_['positives']} pseudo-labelled vehicles; harpy run LOG "
+          f"--detector {a.out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command; returns the exit code (module docstring). Every message is one escaped line."""
     args = _parser().parse_args(argv)
@@ -729,7 +790,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.cmd == "simulate":
             check_output("OUT.mcap", args.out, folder=False)
         code = {"simulate": _simulate, "info": _info, "pack": _pack, "run": _run, "fd": _fd, "eval": _eval,
-                "demo": _demo, "report": _report, "export": _export, "track": _track, "batch": _batch}[args.cmd](args)
+                "demo": _demo, "report": _report, "export": _export, "track": _track, "batch": _batch, "adapt": _adapt}[args.cmd](args)
         sys.stdout.flush()  # a closed pipe shows here, not in Python's flush at exit
         return code
     except BadArgument as e:
