@@ -352,7 +352,7 @@ def fine_tune(base: Path, samples: list[Sample], out: Path, provenance: dict, st
     tmp = out.with_name(out.name + ".partial.onnx")
     train.export(net, tmp, meta)
     tmp.replace(out)
-    out.with_suffix(".json").write_text(json.dumps({"adapt": prov, "metadata_of": out.name}, indent=1, sort_keys=True) + "\n")
+    out.with_suffix(".json").write_text(json.dumps({"adapt": prov}, indent=1, sort_keys=True) + "\n")
     return prov
 
 
