@@ -404,6 +404,9 @@ def adapt_log(log: Path, out: Path, detector: str | None = None, run_dir: Path |
             if rec.get("input", {}).get("sha256") not in (None, log_hash):
                 raise BadInput(f"--run {run_dir}: a run of another log ({rec['input'].get('path')}), not {log}")
             run_label = run_dir.name
+            used = Path(str(rec.get("config", {}).get("detect", {}).get("model", ""))).name
+            if used and used != base.name:
+                say(f"--run {run_dir} was made with {used}, not {base.name}: its tracks label the flight all the same")
         det = OnnxConfig(str(base), score_threshold=IGNORE_SCORE, threads=1).build()
         samples, counts = flight_samples(log, run_dir, det, end_s, motion=motion, say=say)
     say(f"{counts['frames']} frames: {counts['positives']} positives ({counts['interpolated']} interpolated through "
