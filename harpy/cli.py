@@ -764,6 +764,20 @@ def _adapt(a) -> int:
         raise BadArgument("--run, --end and --no-motion are for a flight's LOG, not --images")
     if not a.out.endswith(".onnx"):
         raise BadArgument(f"-o {a.out}: give a MODEL.onnx path")
+    # an output never overwrites an input: the base model (and its card MODEL.json), the log
+    from harpy.operators.onnx_detect import OnnxConfig
+    from harpy.pipeline import detector_config
+
+    base_cfg = detector_config(a.detector)
+    inputs = {"the base model": Path(base_cfg.model)} if isinstance(base_cfg, OnnxConfig) else {}
+    if a.log is not None:
+        inputs["the log"] = Path(a.log)
+    out_files = [Path(a.out), Path(a.out).with_suffix(".json")]
+    for what, p in inputs.items():
+        for o in out_files:
+            if p.exists() and o.exists() and os.path.samefile(p, o) or \
+                    (p.with_suffix(".json").exists() and o.exists() and os.path.samefile(p.with_suffix(".json"), o)):
+                raise BadArgument(f"-o {a.out}: would overwrite {what} ({p}); give another path")
     say = lambda s: print(f"harpy adapt: {s}", file=sys.stderr, flush=True)  # noqa: E731
     if a.images:
         prov = adapt.adapt_images([Path(d) for d in a.images], Path(a.out), a.detector, a.steps, a.seed, a.batch, a.lr,
