@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import os
 import stat
 import sys
@@ -774,9 +775,8 @@ def _adapt(a) -> int:
         inputs["the log"] = Path(a.log)
     out_files = [Path(a.out), Path(a.out).with_suffix(".json")]
     for what, p in inputs.items():
-        for o in out_files:
-            if p.exists() and o.exists() and os.path.samefile(p, o) or \
-                    (p.with_suffix(".json").exists() and o.exists() and os.path.samefile(p.with_suffix(".json"), o)):
+        for i, o in itertools.product((p, p.with_suffix(".json")), out_files):
+            if i.exists() and o.exists() and os.path.samefile(i, o):
                 raise BadArgument(f"-o {a.out}: would overwrite {what} ({p}); give another path")
     say = lambda s: print(f"harpy adapt: {s}", file=sys.stderr, flush=True)  # noqa: E731
     if a.images:

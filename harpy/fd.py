@@ -384,6 +384,9 @@ def _start(model: str, k: np.ndarray, v: np.ndarray, cfg: FitConfig):
     raise ValueError(model)
 
 
+ANALYTIC = ("greenshields", "triangular", "underwood", "s3", "s3_joint")  # the models _dspeed differentiates
+
+
 def _dspeed(model: str, p: np.ndarray, k: np.ndarray) -> np.ndarray | None:
     """d speed / d parameters of ``model`` at densities ``k`` (rows: densities, columns: PARAMS), or
     None where the model has no closed form here (the fit then differences numerically).
@@ -421,9 +424,8 @@ def _dspeed(model: str, p: np.ndarray, k: np.ndarray) -> np.ndarray | None:
 
 def _lsq(model, k, v, sw, x0, lo, hi, max_nfev):
     x0 = np.clip(np.asarray(x0, float), np.array(lo) + 1e-6, np.array(hi) - 1e-6)
-    jac = "2-point" if _dspeed(model, x0, k[:1]) is None else (lambda p: sw[:, None] * _dspeed(model, p, k))
-    if np.ndim(sw) == 0 and jac != "2-point":
-        jac = (lambda p: float(sw) * _dspeed(model, p, k))
+    w = np.reshape(sw, (-1, 1)) if np.ndim(sw) else sw
+    jac = (lambda p: w * _dspeed(model, p, k)) if model in ANALYTIC else "2-point"
     return least_squares(lambda p: sw * (_speed(model, p, k) - v), x0, jac=jac, bounds=(lo, hi), method="trf",
                          x_scale="jac", max_nfev=max_nfev)
 

@@ -46,6 +46,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from harpy.folders import sha256_file as sha256  # the log and base model hashes of the provenance
 from harpy.streams.errors import BadInput
 
 MOVE_M = 10.0  # a positive track's net displacement, m
@@ -67,14 +68,6 @@ def need_torch():
     except ImportError:
         raise BadInput("needs torch, in the optional train extra: pip install 'harpy[train]' "
                        "(torch 2.13.0 CPU)") from None
-
-
-def sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 @dataclass
