@@ -145,15 +145,62 @@ def unmatched(n: int, matched: np.ndarray) -> np.ndarray:
     return np.nonzero(free)[0]
 
 
-def associate_iou(tracks_xyxy: np.ndarray, dets_xyxy: np.ndarray, min_iou: float, first: np.ndarray | None = None):
+def footprints(box: np.ndarray, u: np.ndarray, aspect: float) -> tuple[np.ndarray, np.ndarray]:
+    """(length, width) in pixels of vehicles of heading ``u`` (K, 2 unit vectors, pixel frame) whose
+    axis-aligned boxes are ``box`` (K, 4): a rectangle L x w turned to u has the box
+    W = L|ux| + w|uy|, H = L|uy| + w|ux|; with w = ``aspect`` L (the two equations are ill-conditioned
+    near 45 degrees on their own), L is their least-squares solution."""
+    c, s = np.abs(u[:, 0]), np.abs(u[:, 1])
+    p, q = c + aspect * s, s + aspect * c
+    L = ((box[:, 2] - box[:, 0]) * p + (box[:, 3] - box[:, 1]) * q) / np.maximum(p * p + q * q, 1e-12)
+    return L, aspect * L
+
+
+def footprint_overlap(a: np.ndarray, b: np.ndarray, u: np.ndarray, aspect: float):
+    """Paired boxes ``a``, ``b`` (K, 4) read as vehicles of one heading ``u`` each pair (K, 2, pixel
+    frame; :func:`footprints`): (intersection, area of a, area of b) of the turned rectangles. On a
+    road diagonal in the image the axis-aligned boxes of vehicles side by side or nose to tail
+    overlap by half; their footprints do not."""
+    La, wa = footprints(a, u, aspect)
+    Lb, wb = footprints(b, u, aspect)
+    d = 0.5 * (b[:, :2] + b[:, 2:]) - 0.5 * (a[:, :2] + a[:, 2:])
+    along = d[:, 0] * u[:, 0] + d[:, 1] * u[:, 1]
+    across = d[:, 1] * u[:, 0] - d[:, 0] * u[:, 1]
+    oa = np.minimum(along + Lb / 2, La / 2) - np.maximum(along - Lb / 2, -La / 2)
+    oc = np.minimum(across + wb / 2, wa / 2) - np.maximum(across - wb / 2, -wa / 2)
+    return np.maximum(oa, 0.0) * np.maximum(oc, 0.0), La * wa, Lb * wb
+
+
+def associate_iou(tracks_xyxy: np.ndarray, dets_xyxy: np.ndarray, min_iou: float, first: np.ndarray | None = None,
+                  rescore=None):
     """Stage 1. Returns (matches (K, 2) [track, det] by track, unmatched dets, unmatched tracks).
 
     With ``min_iou`` > 0 only boxes whose x intervals overlap are scored (:func:`overlapping_pairs`):
     the same assignment as over the full IoU matrix, at a fraction of its cost with many boxes.
     ``first`` (N,) bool: those tracks are matched first, the others on the detections they left
-    (the IoUs are computed once for both)."""
+    (the IoUs are computed once for both). ``rescore(i, j, iou) -> iou``: the pairs' overlap scored
+    anew (the tracker's footprints on diagonal roads), then held to ``min_iou`` again."""
     n, k = len(tracks_xyxy), len(dets_xyxy)
-    if first is not None and min_iou > 0:
+    if rescore is not None:
+        if min_iou > 0:
+            ii, jj, iou = candidate_pairs(tracks_xyxy, dets_xyxy, min_iou)
+        else:
+            ii, jj = (g.ravel() for g in np.meshgrid(np.arange(n), np.arange(k), indexing="ij"))
+            iou = iou_batch(tracks_xyxy, dets_xyxy).ravel()
+        iou = rescore(ii, jj, iou)
+        ok = iou >= min_iou
+        ii, jj, cost = ii[ok], jj[ok], 1.0 - iou[ok]
+        if first is None:
+            m = _solve_sparse(ii, jj, cost, n, k)
+        else:
+            f = first[ii]
+            m1 = _solve_sparse(ii[f], jj[f], cost[f], n, k)
+            taken = np.zeros(k, bool)
+            taken[m1[:, 1]] = True
+            g = ~f & ~taken[jj]
+            m = np.concatenate([m1, _solve_sparse(ii[g], jj[g], cost[g], n, k)])
+            m = m[np.argsort(m[:, 0], kind="stable")]
+    elif first is not None and min_iou > 0:
         ii, jj, iou = candidate_pairs(tracks_xyxy, dets_xyxy, min_iou)
         cost = 1.0 - iou
         f = first[ii]

@@ -35,11 +35,13 @@ from harpy.schemas.messages import Detections, Tracks
 from harpy.streams.errors import BadInput, fmt_time
 from harpy.streams.validate import Limit, checked
 
-from .associate import DENSE_PAIRS, area, assign, associate_distance, associate_iou, intersection, overlapping_pairs, unmatched
+from .associate import (DENSE_PAIRS, area, assign, associate_distance, associate_iou, footprint_overlap, intersection,
+                        overlapping_pairs, unmatched)
 
 _FIELDS = ("id", "X", "P", "wh", "hits", "last_meas_ns", "born_ns", "confirmed", "hd", "cls", "x0")
 _POOL = ("pool_id", "pool_X", "pool_wh", "pool_ns", "pool_hits", "pool_life", "pool_went")
 HEADING_MPS = 2.0  # a track this fast has a heading (kept while it stands)
+FOOTPRINT_MIN = 0.1  # footprints overlapping less than this (IoU, or share) are two vehicles, whatever their boxes say
 REID_CHI2 = 9.21  # a new track's velocity against an ended one's: chi-square, 2 degrees of freedom, 99%
 
 
@@ -59,6 +61,7 @@ REID_CHI2 = 9.21  # a new track's velocity against an ended one's: chi-square, 2
     "reid_hold_s": Limit(0, 60, unit="s"), "reid_drove_m": Limit(0, 1000, unit="m"),
     "reid_queue_s": Limit(0, 3600, unit="s"), "low_starts": Limit(kind="bool"), "confirmed_first": Limit(kind="bool"),
     "low_parts": Limit(kind="bool"),
+    "footprint_deg": Limit(0, 90, unit="deg", what="above 45: never"), "footprint_aspect": Limit(0, 1, lo_open=True),
 })
 @dataclass(frozen=True)
 class Config:
@@ -100,7 +103,15 @@ class Config:
     where a track born the frame before on a second box of a vehicle could take the vehicle's box from
     its own track); ``low_parts``: a box under ``high_score`` that matched no track and lies inside a
     matched track's box is a part of that vehicle (as ``part_inside`` for confident boxes), never a
-    new track."""
+    new track; ``footprint_deg``: where a track's heading lies at least this far from both image axes
+    (a road diagonal in the image), every overlap test (stage 1, low-score boxes, parts, duplicates)
+    also reads its box and the other as footprints, rectangles turned to the track's heading and
+    ``footprint_aspect`` as wide as they are long, and a pair whose footprints overlap by less than
+    ``FOOTPRINT_MIN`` (IoU, or share) is two vehicles whatever their boxes' overlap (on a 35-degree
+    road the axis-aligned boxes of trucks side by side overlap by two thirds; their footprints do
+    not). Only a veto: where the footprints do overlap the boxes decide as before, so box jitter on
+    a queued vehicle does not lose its match (scoring pairs by footprint IoU instead lost IDF1);
+    above 45: never."""
 
     min_iou: float = 0.15
     chi2_gate: float = 16.0
@@ -131,6 +142,8 @@ class Config:
     low_starts: bool = True
     confirmed_first: bool = True
     low_parts: bool = True
+    footprint_deg: float = 15.0
+    footprint_aspect: float = 0.35
 
     def build(self, state: "State | None") -> "Logic":
         return Logic(self, state or State())
@@ -218,7 +231,37 @@ class Logic:
         st.X[idx] += (K @ nu[:, :, None])[:, :, 0]
         st.P[idx] = P - K @ P[:, :2, :]  # (I - K H) P with H = [I 0]
 
-    def _overlaps(self, pred_box: np.ndarray, dref: np.ndarray, cand: np.ndarray):
+    def _footprint_dirs(self, ctx) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 2) each track's last heading as a unit vector in reference pixels, and (N,) which tracks
+        are compared by footprint (a heading at least ``footprint_deg`` from both image axes)."""
+        st, cfg = self.st, self.cfg
+        n = len(st.id)
+        has = st.hd.any(1) if n else np.zeros(0, bool)
+        if not cfg.footprint_deg <= 45 or not has.any():
+            return np.zeros((n, 2)), np.zeros(n, bool)
+        v = ctx.ground_to_ref(st.X[:, :2] + st.hd) - ctx.ground_to_ref(st.X[:, :2])
+        norm = np.hypot(v[:, 0], v[:, 1])
+        u = v / np.maximum(norm, 1e-12)[:, None]
+        ang = np.degrees(np.arctan2(np.abs(u[:, 1]), np.abs(u[:, 0])))
+        return u, has & (norm > 0) & (np.minimum(ang, 90.0 - ang) >= cfg.footprint_deg)
+
+    def _rescorer(self, tb: np.ndarray, db: np.ndarray, u: np.ndarray, fp: np.ndarray):
+        """``associate_iou``'s ``rescore`` for track boxes ``tb`` and detection boxes ``db``: the pairs
+        of a track compared by footprint get their footprints' IoU (None where there is none)."""
+        if not fp.any():
+            return None
+        aspect = self.cfg.footprint_aspect
+
+        def rescore(ii, jj, iou):
+            k = fp[ii]
+            if k.any():
+                inter, aa, ab = footprint_overlap(tb[ii[k]], db[jj[k]], u[ii[k]], aspect)
+                iou = iou.copy()
+                iou[k] *= inter / np.maximum(aa + ab - inter, 1e-9) >= FOOTPRINT_MIN
+            return iou
+        return rescore
+
+    def _overlaps(self, pred_box: np.ndarray, dref: np.ndarray, cand: np.ndarray, u=None, fp=None):
         """Stage 1 (IoU) of the detections ``cand`` (indices into ``dref``). With ``confirmed_first`` the
         tracks that are held (confirmed, or waiting on re-identification) take their boxes first and
         the tentative ones match what they left (ByteTrack's order): a box that a tentative track born
@@ -227,11 +270,12 @@ class Logic:
         st, cfg = self.st, self.cfg
         held = st.confirmed | (st.hits >= cfg.min_hits)
         first = None if not cfg.confirmed_first or held.all() or not held.any() else held
-        m, ud, ut = associate_iou(pred_box, dref[cand], cfg.min_iou, first)
+        rescore = None if fp is None else self._rescorer(pred_box, dref[cand], u, fp)
+        m, ud, ut = associate_iou(pred_box, dref[cand], cfg.min_iou, first, rescore)
         m[:, 1] = cand[m[:, 1]]
         return m, cand[ud], ut
 
-    def _parts(self, pred_box, m1, meas, dref, ud, dz):
+    def _parts(self, pred_box, m1, meas, dref, ud, dz, u=None, fp=None):
         """Unmatched detections lying inside the predicted box of a track matched this frame are parts of
         its vehicle (a gantry or a bridge cuts a vehicle in two): its measurement becomes the union
         of its detections. Returns (measured boxes, unmatched detections left, detections used)."""
@@ -242,6 +286,11 @@ class Logic:
         # matched tracks x unmatched detections (few): the share of each detection inside each box
         bt, bd = pred_box[m1[:, 0]], dref[ud]
         inside = intersection(bt[:, None], bd[None]) / np.maximum(area(bd), 1e-9)
+        if fp is not None and fp[m1[:, 0]].any():  # a track on a diagonal road: the share of each footprint
+            r = np.nonzero(fp[m1[:, 0]])[0]
+            rr, cc = np.repeat(r, len(ud)), np.tile(np.arange(len(ud)), len(r))
+            inter, _, ab = footprint_overlap(bt[rr], bd[cc], u[m1[rr, 0]], cfg.footprint_aspect)
+            inside[rr, cc] *= inter / np.maximum(ab, 1e-9) >= FOOTPRINT_MIN
         deep = inside > cfg.part_inside
         if not deep.any():
             return meas, ud, none
@@ -274,7 +323,7 @@ class Logic:
         lateral = np.abs(d[:, 0] * h[:, 1] - d[:, 1] * h[:, 0])
         return (lateral <= self.cfg.axis_m) | ~h.any(1)
 
-    def _duplicates(self, c_ref: np.ndarray, measured: np.ndarray, t_ns: int) -> np.ndarray:
+    def _duplicates(self, c_ref: np.ndarray, measured: np.ndarray, t_ns: int, ctx) -> np.ndarray:
         """Tracks on the same vehicle as another (their boxes overlap by more than ``dup_overlap`` of
         the smaller): a vehicle found twice, or a new track beside the coasting one it should have
         been. The older track (confirmed first, then the lower id) keeps its id, and takes the other's
@@ -302,6 +351,14 @@ class Logic:
             over = intersection(box[i], box[j]) / np.maximum(np.minimum(sizes[i], sizes[j]), 1e-9)
         if not len(i):
             return drop
+        u, fp = self._footprint_dirs(ctx)
+        f = fp[i] | fp[j]
+        if f.any():  # either on a diagonal road: the footprints' overlap, turned to the heading of one that has it
+            k = np.nonzero(f)[0]
+            uk = np.where(fp[i[k], None], u[i[k]], u[j[k]])
+            inter, aa, ab = footprint_overlap(box[i[k]], box[j[k]], uk, cfg.footprint_aspect)
+            over = over.copy()
+            over[k] *= inter / np.maximum(np.minimum(aa, ab), 1e-9) >= FOOTPRINT_MIN
         sel = over > cfg.dup_overlap
         if cfg.axis_m > 0 and sel.any():  # beside each other on a diagonal road: two vehicles
             k = np.nonzero(sel)[0]
@@ -426,17 +483,19 @@ class Logic:
             hi, lo = np.nonzero(~low)[0], np.nonzero(low)[0]
         else:
             hi, lo = np.arange(len(dref)), np.zeros(0, np.int64)
-        m1, ud, ut = self._overlaps(pred_box, dref, hi)
+        u, fp = self._footprint_dirs(ctx)
+        m1, ud, ut = self._overlaps(pred_box, dref, hi, u, fp)
         meas = dref[m1[:, 1]]  # the measured box of each match
-        meas, ud, parts = self._parts(pred_box, m1, meas, dref, ud, dz)
+        meas, ud, parts = self._parts(pred_box, m1, meas, dref, ud, dz, u, fp)
         lo_left = lo
         if len(lo) and len(ut):
-            ml, lo_l, ut_l = associate_iou(pred_box[ut], dref[lo], cfg.low_min_iou)
+            ml, lo_l, ut_l = associate_iou(pred_box[ut], dref[lo], cfg.low_min_iou, None,
+                                           self._rescorer(pred_box[ut], dref[lo], u[ut], fp[ut]))
             if len(ml):
                 ml = np.stack([ut[ml[:, 0]], lo[ml[:, 1]]], 1)
                 m1, meas, ut, lo_left = np.concatenate([m1, ml]), np.concatenate([meas, dref[ml[:, 1]]]), ut[ut_l], lo[lo_l]
         if cfg.low_parts and len(lo_left):  # a low-score box inside a matched track's box is a part of it too, not a new track
-            meas, _, parts_lo = self._parts(pred_box, m1, meas, dref, lo_left, dz)
+            meas, _, parts_lo = self._parts(pred_box, m1, meas, dref, lo_left, dz, u, fp)
             parts = np.concatenate([parts, parts_lo])
         m2 = np.zeros((0, 2), np.int64)
         if len(ud) and len(ut):
@@ -468,7 +527,7 @@ class Logic:
         cls = np.full(len(st.id), -1, np.int8)  # the detector's class of this frame's measurement
         cls[ti] = det.cls[matches[:, 1]]
         c_ref = ctx.ground_to_ref(st.X[:, :2])
-        dup = self._duplicates(c_ref, measured, t)
+        dup = self._duplicates(c_ref, measured, t, ctx)
         if dup.any():
             c_ref = ctx.ground_to_ref(st.X[:, :2])  # a kept track may have taken its duplicate's state
         # drop: duplicates, tentative tracks that missed, coasts too long, predictions out of the image

@@ -180,9 +180,11 @@ def test_a_car_beside_a_truck_on_a_diagonal_road_is_its_own_vehicle():
     tr = drive(Config(), frames)
     assert len(tr[-1]) == 2 and len({int(i) for t in tr for i in t.id}) == 2
     assert tr[-1].xyxy[0, 2] - tr[-1].xyxy[0, 0] < 1.05 * 113  # the truck's box, not the union with the car
-    # without the axis test the car's detections went into the truck's box
-    old = drive(Config(axis_m=0.0), frames)
+    # without the axis test and the footprints the car's detections went into the truck's box
+    old = drive(Config(axis_m=0.0, footprint_deg=90.0), frames)
     assert len(old[-1]) == 1
+    # the footprints alone keep them apart: the car's footprint lies beside the truck's
+    assert len(drive(Config(axis_m=0.0), frames)[-1]) == 2
 
 
 def _scored(d, scores):
@@ -269,3 +271,41 @@ def test_a_low_score_part_of_a_vehicle_is_part_of_its_box_not_a_new_track():
     assert tr[29].xyxy[0, 2] - tr[29].xyxy[0, 0] > 0.85 * 45
     tr = drive(Config(low_parts=False), frames)
     assert len(tr[29]) == 2 and tr[29].xyxy[0, 2] - tr[29].xyxy[0, 0] < 0.5 * 45
+
+
+def test_a_held_track_missed_for_a_frame_does_not_take_the_box_of_the_vehicle_beside_it_on_a_diagonal_road():
+    # a road at 35 degrees: a truck (12 x 2.5 m, an axis-aligned box of 11.3 x 8.9 m) followed from the
+    # start; a car comes out from under a tree in the next lane (3.6 m to its left) at frame 15, and the
+    # truck's detection is missed at frame 16. Their axis-aligned boxes overlap (IoU 0.3), so the held
+    # truck track took the car's box first and the car's new track died; their footprints do not
+    a = np.radians(35.0)
+    along, left = np.array([np.cos(a), np.sin(a)]), np.array([-np.sin(a), np.cos(a)])
+    frames = []
+    for k in range(40):
+        truck = -20 * along + 15.0 * k * 0.1 * along
+        d = dets_at(k * 0.1, [] if k == 16 else [truck], size_m=(11.3, 8.9), index=k)
+        if k >= 15:
+            car = dets_at(k * 0.1, [truck + 3.6 * left], size_m=(4.7, 4.1), index=k)
+            d = _merged(d, car)
+        frames.append(d)
+    tr = drive(Config(), frames)
+    assert len(tr[-1]) == 2 and len({int(i) for t in tr for i in t.id}) == 2
+    assert not tr[16].measured[0] and len(tr[17]) == 2  # the truck coasts; the car is confirmed on its third box
+    old = drive(Config(footprint_deg=90.0), frames)
+    assert old[16].measured[0] and len(old[19]) == 1  # the truck measured on the car's box; the car not yet a track
+
+
+def test_footprints_of_diagonal_boxes():
+    from harpy.operators.associate import footprint_overlap, footprints
+    a = np.radians(35.0)
+    u = np.array([[np.cos(a), np.sin(a)]])
+    L, w = footprints(np.array([[0.0, 0.0, 4.72, 4.05]]), u, 0.4)  # a 4.5 x 1.8 m car turned 35 degrees, in m
+    assert abs(L[0] - 4.5) < 0.15 and abs(w[0] - 1.8) < 0.1
+    box = np.array([[0.0, 0.0, 4.72, 4.05]])
+    side = box + np.array([-np.sin(a), np.cos(a), -np.sin(a), np.cos(a)]) * 3.5  # the next lane
+    behind = box - np.array([np.cos(a), np.sin(a), np.cos(a), np.sin(a)]) * 6.5  # nose to tail
+    for other in (side, behind):
+        inter, _, _ = footprint_overlap(box, other, u, 0.35)
+        assert inter[0] == 0.0
+    inter, aa, ab = footprint_overlap(box, box, u, 0.35)
+    assert inter[0] == aa[0] == ab[0]
