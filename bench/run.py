@@ -16,6 +16,10 @@ one after the other by ``harpy run`` (a fresh process each) and by ``harpy batch
 The shards row (``python -m bench.run --shards`` alone): the memory row's 10-minute log by ``harpy
 run`` and by ``harpy run --shards 2 --workers 2``: wall and CPU times, the speed-up, and the
 differences of counts, Edie windows and FD (issue 14's bound: 0.5%; exit 1 beyond it).
+The CNN's input row: CPU ms per 1080p frame of the input as the detector builds it (into a reused
+buffer), as it was built before (a canvas and fresh planes; the same bytes, checked), and of the
+network alone. The decode-ahead row (``python -m bench.run --ahead`` alone): the bench log's ``harpy
+run`` with ``--decode-ahead 0`` and 2 alternated, wall and CPU time, and whether the bytes are the same.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from __future__ import annotations
 import json
 import os
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -435,6 +440,76 @@ def detector_speed(seconds: float = 2.0) -> list[tuple[str, float, int]]:
     return out
 
 
+def input_speed(seconds: float = 2.0) -> dict:
+    """CPU ms per 1080p frame of the CNN's input (resampled to the working ground resolution, planes
+    scaled to [0, 1]) as the detector builds it (straight into its reused buffer) and as it did
+    before (an OpenCV canvas, then fresh planes: the same bytes, checked here), and of the network
+    alone (``session.run``) on it; CPU time (user + sys of this process), so neighbours count less."""
+    import cv2
+
+    from harpy.pipeline import DEFAULT_MODEL
+    from harpy.operators.onnx_detect import OnnxConfig
+    from harpy.schemas import topics
+    from harpy.schemas.messages import GeoFrame
+    from harpy.streams.runtime import Runtime, Step
+
+    reader, steps, _, _ = _timed_chain("telemetry")
+    frames = []
+    steps.append(Step("collect", (GeoFrame,), fn=lambda gf: (frames.append(gf), [])[1]))
+    first_frame = next(iter(reader.messages(topics={topics.VIDEO}))).log_time
+    Runtime(steps, lambda item: None).run(reader, end_ns=first_frame + int(seconds * 1e9))
+    det = OnnxConfig(model=str(DEFAULT_MODEL)).build()
+
+    def canvas(img, scale):  # the path before the reused buffer
+        nw, nh = int(round(img.shape[1] * scale)), int(round(img.shape[0] * scale))
+        pw, ph = -(-nw // det.stride) * det.stride, -(-nh // det.stride) * det.stride
+        src = cv2.resize(img, (nw, nh), interpolation=cv2.INTER_LINEAR)
+        return det._planar_rgb(det._canvas(src, 0, 0, ph, pw))
+
+    work = [(gf.frame.image, det.scale_for(gf.ctx.gsd_m)) for gf in frames]
+    same = all(det._letterbox(img, s)[0].tobytes() == canvas(img, s).tobytes() for img, s in work)
+    out = {"frames": len(work), "identical": same}
+    for name, fn in (("input, reused buffer", lambda img, s: det._letterbox(img, s)),
+                     ("input, canvas + fresh planes (before)", canvas),
+                     ("network (session.run)", lambda img, s, x=det._letterbox(*work[0])[0].copy():
+                      det.sess.run(None, {det.input_name: x}))):
+        fn(*work[0])
+        t = time.process_time()
+        for img, s in work:
+            fn(img, s)
+        out[name] = (time.process_time() - t) / len(work) * 1000
+    return out
+
+
+def ahead_row(rounds: int = 2) -> bool:
+    """``harpy run`` of the bench log with ``--decode-ahead 0`` (decode in line, the default) and 2,
+    alternated ``rounds`` times in fresh processes: wall and CPU time, the ratio, and whether the
+    output folders are the same bytes (run.json and every file it lists). ``python -m bench.run --ahead``."""
+    log = make_log()
+    runs = {0: [], 2: []}
+    digests = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(rounds):
+            for ahead in (0, 2):
+                out = Path(tmp) / f"a{ahead}"
+                wall, cpu, mb = _child_usage([sys.executable, "-m", "harpy.cli", "run", str(log), "-o", str(out),
+                                              "--decode-ahead", str(ahead)])
+                runs[ahead].append((wall, cpu, mb, os.getloadavg()[0]))
+                digests[ahead] = {p.name: p.read_bytes() for p in sorted(out.iterdir()) if p.is_file()}
+                shutil.rmtree(out)
+    same = digests[0] == digests[2]
+    print(f"\nharpy run of {log.name} (600 frames), decode in line (--decode-ahead 0, the default) against 2 "
+          f"frames ahead, alternated {rounds} times")
+    print(f"  {'decode':<10} {'wall s':>7} {'CPU s':>7} {'peak RSS MB':>12} {'load':>5}")
+    for ahead, rs in runs.items():
+        for wall, cpu, mb, load in rs:
+            print(f"  {'in line' if ahead == 0 else f'{ahead} ahead':<10} {wall:7.1f} {cpu:7.1f} {mb:12.0f} {load:5.1f}")
+    ratio = sum(r[0] for r in runs[0]) / sum(r[0] for r in runs[2])
+    print(f"  wall in line / ahead: {ratio:.2f}x (the load average beside it: other processes share the cores); "
+          f"the same output bytes: {same}")
+    return same
+
+
 def main() -> int:
     if len(sys.argv) > 2 and sys.argv[1] == "--stage":
         print(json.dumps(stage_process(sys.argv[2], truth_boxes="--truth-boxes" in sys.argv)))
@@ -445,6 +520,8 @@ def main() -> int:
         return 0 if fd_rows() else 1
     if sys.argv[1:] == ["--shards"]:
         return 0 if shards_row() else 1
+    if sys.argv[1:] == ["--ahead"]:
+        return 0 if ahead_row() else 1
     if sys.argv[1:] == ["--batch"]:
         batch_row()
         return 0
@@ -492,11 +569,18 @@ def main() -> int:
     print(f"\n{'CNN detector (models/harpy-vehicles.onnx) on 1080p frames':<48} {'frames/s':>9} {'ms/frame':>9} {'boxes':>6}")
     for name, ms, nb in detector_speed():
         print(f"{name:<48} {1000 / ms:9.1f} {ms:9.2f} {nb:6d}")
+    inp = input_speed()
+    print(f"\nthe CNN's input and network, CPU ms per 1080p frame (user + sys; {inp['frames']} frames), "
+          f"the two inputs the same bytes: {inp['identical']}")
+    for k, v in inp.items():
+        if k not in ("frames", "identical"):
+            print(f"  {k:<46} {v:9.2f}")
     sys.stdout.flush()
     # from a fresh, small process: on Linux a child's ru_maxrss starts at the RSS of the process that
     # forked it (the mm it copied), and this one holds the CNN by now (910 MB for both logs, measured)
     code = subprocess.run([sys.executable, "-m", "bench.run", "--memory"]).returncode
     code = subprocess.run([sys.executable, "-m", "bench.run", "--fd"]).returncode or code
+    code = subprocess.run([sys.executable, "-m", "bench.run", "--ahead"]).returncode or code
     code = subprocess.run([sys.executable, "-m", "bench.run", "--batch"]).returncode or code
     return subprocess.run([sys.executable, "-m", "bench.run", "--shards"]).returncode or code
 

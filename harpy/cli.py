@@ -58,6 +58,7 @@ FLAGS: dict[str, dict[str, tuple[str, Limit]]] = {
         "altitude": ("--altitude", _ALT),
         "start": ("--start", _TIME),
         "end": ("--end", Limit(0, 1e7, lo_open=True, unit="s")),  # --end 0 would run nothing
+        "decode_ahead": ("--decode-ahead", Limit(0, 16, kind="int", what="frames decoded ahead of the chain")),
     },
     "fd": {"boot": ("--boot", Limit(0, 100_000, kind="int", what="bootstrap resamples"))},
     "eval": {
@@ -239,6 +240,10 @@ def _parser() -> argparse.ArgumentParser:
                    "DIR.partial (same log, config and range); the outputs are the bytes an uninterrupted run writes")
     r.add_argument("--checkpoint", type=float, default=30.0, metavar="S",
                    help="write a resume checkpoint into DIR.partial every S s of log time (default 30; 0: none)")
+    r.add_argument("--decode-ahead", type=int, default=None, metavar="N",
+                   help="video frames a thread of its own decodes ahead of the CNN (default 0: decoded in line; 2 "
+                   "lets decode run beside the CNN where a core is free: README, Speed); the outputs are the same "
+                   "bytes at any N")
     _shards_args(r)
 
     f = sub.add_parser("fd", help="fit fundamental diagrams (Greenshields, triangular, Underwood, S3, Greenberg, Newell, "
@@ -364,7 +369,8 @@ def _run(a) -> int:
         folders.refuse_overwrite({}, {"--config": Path(a.config)}, {"-o": Path(a.out)})
     cfg = load_config(a.config, a.altitude, a.detector)
     try:
-        rec = run(a.log, a.out, cfg, a.start, a.end, resume=a.resume, checkpoint_s=a.checkpoint)
+        rec = run(a.log, a.out, cfg, a.start, a.end, resume=a.resume, checkpoint_s=a.checkpoint,
+                  **({} if a.decode_ahead is None else {"frames_ahead": a.decode_ahead}))
     except KeyboardInterrupt:
         stage = folders.staging(Path(a.out))
         hint = (f"; {stage} holds the run up to its last checkpoint: add --resume to continue it"
@@ -415,6 +421,8 @@ def _run_sharded(a) -> int:
     if given:
         raise BadArgument(f"--shards with {' / '.join(given)}: a sharded run covers the whole flight, afresh; "
                           "give one or the other")
+    if a.decode_ahead is not None:
+        raise BadArgument("--shards with --decode-ahead: a shard's worker decodes in line; give one or the other")
     if a.address and a.workers:
         raise BadArgument("--workers sizes the local cluster; an existing one (--address) has its own workers")
     if a.config:

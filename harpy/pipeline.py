@@ -41,7 +41,7 @@ from harpy.schemas.messages import Detections, Frame, GeoFrame, McapOut, RoadMod
 from harpy.streams import state as state_codec
 from harpy.streams.errors import BadInput, HarpyError, LogDamaged, fmt_time
 from harpy.streams.reader import LogMessage, LogReader
-from harpy.streams.runtime import RunState, Runtime, Sinks, Step
+from harpy.streams.runtime import FRAMES_AHEAD, RunState, Runtime, Sinks, Step
 from harpy.streams.validate import MAX_CELLS, MAX_STRETCH_M, Limit, at, checked, config_from, escape, shown
 
 from . import __version__, folders, foxglove_layout, scale, times
@@ -373,7 +373,7 @@ CHECKPOINT_S = 30.0  # default: a checkpoint every 30 s of log time
 
 def run(log: str | Path, out_dir: str | Path, cfg: RunConfig, start_s: float | None = None,
         end_s: float | None = None, progress: bool | None = None, resume: bool = False,
-        checkpoint_s: float = CHECKPOINT_S, threads: int | None = None,
+        checkpoint_s: float = CHECKPOINT_S, threads: int | None = None, frames_ahead: int = FRAMES_AHEAD,
         observe: Callable[[int], None] | None = None, road: tuple | None = None,
         tail: Callable[[Tracks], None] | None = None) -> dict:
     """Replay ``log`` into ``out_dir``; returns the run record (also written as run.json).
@@ -390,7 +390,9 @@ def run(log: str | Path, out_dir: str | Path, cfg: RunConfig, start_s: float | N
     configuration's ``[detect] threads`` (``harpy batch`` gives each of N workers its share of the
     cores). The network's outputs are the same bits at any count (FACTS.md, and
     ``tests/test_batch.py`` compares whole folders), so this is how the run executes, not what it
-    is: run.json keeps the configuration as given. ``observe(frames)``: called after every
+    is: run.json keeps the configuration as given. ``frames_ahead``: video frames a thread decodes
+    ahead of the chain (:class:`streams.runtime.Runtime`; 0, the default: in line), likewise how, not what: the
+    same bytes at any value. ``observe(frames)``: called after every
     delivered message with the frames decoded so far (progress across a batch).
 
     A time shard of a longer run (:mod:`harpy.shards`, with ``--start``): ``road`` is the road step's
@@ -448,7 +450,7 @@ def run(log: str | Path, out_dir: str | Path, cfg: RunConfig, start_s: float | N
         sinks = Sinks(stage, spool=True)
         next_cp = t0 + every
     rt = Runtime(chain(_executed(cfg, threads), xr, start_ns, end_ns, road_model=None if road is None else road[1],
-                       tail=tail), sinks, state=state)
+                       tail=tail), sinks, state=state, frames_ahead=frames_ahead)
     read_to = None if end_ns is None else end_ns + int(round(cfg.cooldown_s * 1e9))
 
     def checkpoint(m: LogMessage) -> None:

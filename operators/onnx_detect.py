@@ -28,6 +28,7 @@ counts then, checked again for this level with our model at 1, 2 and 4 threads).
 from __future__ import annotations
 
 import dataclasses
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -216,6 +217,7 @@ class OnnxDetector:
         import onnxruntime as ort
 
         self.cfg = cfg
+        self._local = threading.local()  # each thread's reused input buffer (_into_input)
         p = Path(cfg.model)
         if not p.exists():
             raise BadInput(f"{p}: no such model file")
@@ -226,6 +228,10 @@ class OnnxDetector:
         # pinned: every level is deterministic across runs and thread counts (checked 1, 2, 4 threads), but
         # each gives other bits; ALL (layout transforms, fusions) runs our model 3x faster than BASIC
         so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        # the pool's threads sleep between runs instead of spinning: a spinning thread burns a core the
+        # decode thread, the rest of the chain and every other process want (harpy run of a 20 s 1080p
+        # log: 57 -> 35 s of user CPU, README "Speed"); the same bits (tests/operators/test_onnx_detect.py)
+        so.add_session_config_entry("session.intra_op.allow_spinning", "0")
         so.log_severity_level = 3
         try:
             self.sess = ort.InferenceSession(str(p), so, providers=["CPUExecutionProvider"])
@@ -333,6 +339,9 @@ class OnnxDetector:
             while src.shape[1] >= 2 * nw and src.shape[0] >= 2 * nh:  # halve with a Gaussian first: no aliasing
                 src = cv2.pyrDown(src)
             src = src if src.shape[:2] == (nh, nw) else cv2.resize(src, (nw, nh), interpolation=cv2.INTER_LINEAR)
+            colour = self._constant_fill(src)
+            if colour is not None:  # the margin a constant colour: straight into the reused input
+                return self._into_input(src, p, p, ph, pw, colour), r, p, p
             return self._planar_rgb(self._canvas(src, p, p, ph, pw)), r, p, p
         p = self.cfg.pad_px
         if 2 * p >= min(self.in_w, self.in_h):
@@ -344,7 +353,11 @@ class OnnxDetector:
             dx = dy = p  # YOLOX pads bottom-right
         else:
             dx, dy = (self.in_w - nw) // 2, (self.in_h - nh) // 2
-        canvas = self._canvas(cv2.resize(img, (nw, nh), interpolation=cv2.INTER_LINEAR), dy, dx, self.in_h, self.in_w)
+        src = cv2.resize(img, (nw, nh), interpolation=cv2.INTER_LINEAR)
+        colour = self._constant_fill(src)
+        if self.layout != "yolox" and colour is not None:
+            return self._into_input(src, dy, dx, self.in_h, self.in_w, colour), r, dx, dy
+        canvas = self._canvas(src, dy, dx, self.in_h, self.in_w)
         if self.layout == "yolox":
             x = canvas.astype(np.float32)                                  # BGR, 0-255
             return np.ascontiguousarray(x.transpose(2, 0, 1)[None]), r, dx, dy
@@ -353,14 +366,37 @@ class OnnxDetector:
     def _canvas(self, src: np.ndarray, top: int, left: int, h: int, w: int) -> np.ndarray:
         """An (h, w) input holding ``src`` at (``top``, ``left``), the rest filled as ``pad_fill`` says."""
         sh, sw = src.shape[:2]
-        fill = self.cfg.pad_fill
-        if fill == "reflect" and self.cfg.pad_px > 0:
-            # mirrored without repeating the edge row; a margin wider than the image repeats the mirror
-            return cv2.copyMakeBorder(src, top, h - sh - top, left, w - sw - left, cv2.BORDER_REFLECT_101) \
-                if min(sh, sw) > 1 else self._constant(src, top, left, h, w, (114, 114, 114))
-        colour = (114, 114, 114) if fill != "mean" or self.cfg.pad_px == 0 else \
-            tuple(int(round(c)) for c in src.reshape(-1, 3).mean(0))
+        colour = self._constant_fill(src)
+        if colour is None:  # mirrored without repeating the edge row; a margin wider than the image repeats the mirror
+            return cv2.copyMakeBorder(src, top, h - sh - top, left, w - sw - left, cv2.BORDER_REFLECT_101)
         return self._constant(src, top, left, h, w, colour)
+
+    def _constant_fill(self, src: np.ndarray) -> tuple[int, int, int] | None:
+        """The BGR colour :meth:`_canvas` fills the margin of ``src`` with, where it is one colour (None: mirrored)."""
+        fill, p = self.cfg.pad_fill, self.cfg.pad_px
+        if p == 0 or fill == "grey":
+            return (114, 114, 114)
+        if fill == "mean":
+            return tuple(int(round(c)) for c in src.reshape(-1, 3).mean(0))
+        return None if min(src.shape[:2]) > 1 else (114, 114, 114)  # reflect: as _canvas does
+
+    def _into_input(self, src: np.ndarray, top: int, left: int, h: int, w: int, colour) -> np.ndarray:
+        """:meth:`_planar_rgb` of :meth:`_canvas` (the same bytes) without building either: ``src``'s planes
+        scaled straight into the (1, 3, h, w) input, whose margin keeps ``colour`` from the last frame of
+        the same geometry. The input is this thread's one buffer, reused frame after frame (a fresh 8 MB
+        array and canvas every 1080p frame cost their page faults: 10 ms of CPU against 2.6 ms for this);
+        it is only valid until the next call, which is all ``session.run`` needs."""
+        sh, sw = src.shape[:2]
+        key = (h, w, top, left, sh, sw, tuple(colour))
+        buf = getattr(self._local, "input", None)
+        if buf is None or self._local.key != key:
+            buf = np.empty((1, 3, h, w), np.float32)
+            for i, c in enumerate(colour[::-1]):  # RGB planes of a BGR colour, scaled as the planes are
+                buf[0, i] = np.multiply(np.uint8(c), np.float32(1 / 255.0), dtype=np.float32)
+            self._local.input, self._local.key = buf, key
+        for i, plane in enumerate(cv2.split(src)[::-1]):
+            np.multiply(plane, np.float32(1 / 255.0), out=buf[0, i, top:top + sh, left:left + sw], casting="unsafe")
+        return buf
 
     @staticmethod
     def _constant(src: np.ndarray, top: int, left: int, h: int, w: int, colour) -> np.ndarray:

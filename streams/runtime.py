@@ -256,10 +256,108 @@ class Sinks:
         return paths
 
 
-class Runtime:
-    """Feeds a log through ``steps``; outputs go to ``sink`` (a callable, e.g. :class:`Sinks`)."""
+FRAMES_AHEAD = 0  # frames a decode thread may have ready beyond the one the chain is on (0: no thread)
 
-    def __init__(self, steps: list[Step], sink: Callable[[Any], None], state: RunState | None = None):
+
+@dataclass(frozen=True)
+class _Decoded:
+    """What decoding one video or image message gave: whether it is a keyframe, its pictures
+    ``(t_ns, bgr, luma or None)``, or the error to raise in its place."""
+
+    keyframe: bool
+    pictures: list
+    error: HarpyError | None = None
+
+
+_END = object()
+
+
+class _Ahead:
+    """The log's messages in their order as ``(message, decoded)``, read and decoded by a thread of
+    their own while the chain works on earlier ones: ``decoded`` is ``decode(m)`` for a video or
+    image message of the expected schema, else None. FFmpeg, zstd and OpenCV release the GIL, so
+    the decode of frame n + 1 runs beside the CNN on frame n.
+
+    Bounded: at most ``frames`` decoded messages (each one frame: no B-frames) wait beyond the one
+    the consumer holds, and at most :attr:`MAX_ITEMS` messages in all. The order is the reader's;
+    an error while reading (a damaged log) comes out where it happened, after every message before
+    it, and a decode error is the message's own ``decoded.error``, raised by the consumer in the
+    replay's order: what the chain sees and raises is what the in-line loop gives.
+    :meth:`close` stops the thread (a run that stops early, or fails)."""
+
+    MAX_ITEMS = 256
+
+    def __init__(self, messages: Iterable[LogMessage], decode: Callable[[LogMessage], _Decoded], frames: int):
+        import queue
+        import threading
+
+        self._q: queue.Queue = queue.Queue(self.MAX_ITEMS)
+        self._frames = threading.Semaphore(frames)
+        self._stop = threading.Event()
+        self._messages, self._decode = messages, decode
+        self._thread = threading.Thread(target=self._produce, name="harpy-decode", daemon=True)
+        self._thread.start()
+
+    def _wait(self, acquire: Callable[..., bool]) -> bool:
+        while not self._stop.is_set():
+            if acquire(timeout=0.1):
+                return True
+        return False
+
+    def _put(self, item) -> bool:
+        import queue
+
+        while not self._stop.is_set():
+            try:
+                self._q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                pass
+        return False
+
+    def _produce(self) -> None:
+        try:
+            for m in self._messages:
+                got = None
+                if m.topic in FRAME_TOPICS and topics.expected_schema(m.topic) == (m.schema_name, m.message_encoding):
+                    if not self._wait(self._frames.acquire):
+                        return
+                    got = self._decode(m)
+                if not self._put((m, got)):
+                    return
+            self._put(_END)
+        except BaseException as e:  # noqa: BLE001 - carried to the consumer and raised there, in order
+            self._put(e)
+        finally:
+            close = getattr(self._messages, "close", None)
+            if close is not None:
+                close()
+
+    def __iter__(self):
+        while True:
+            item = self._q.get()
+            if item is _END:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            if item[1] is not None:
+                self._frames.release()
+            yield item
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+class Runtime:
+    """Feeds a log through ``steps``; outputs go to ``sink`` (a callable, e.g. :class:`Sinks`).
+
+    ``frames_ahead``: video frames decoded ahead of the chain by a thread of its own (:class:`_Ahead`;
+    0, the default: decoded in line, one at a time). Outputs, order and errors are the same either
+    way; on two shared cores under load the thread gained nothing measurable (README, speed figures)."""
+
+    def __init__(self, steps: list[Step], sink: Callable[[Any], None], state: RunState | None = None,
+                 frames_ahead: int = FRAMES_AHEAD):
         names = [s.name for s in steps]
         if len(set(names)) != len(names):
             raise ValueError(f"step names must be unique, got {names}")
@@ -274,6 +372,7 @@ class Runtime:
         self._decoders: dict[str, VideoDecoder] = {}
         self.source = ""
         self._frame_size: dict[str, tuple[int, int]] = {}
+        self.frames_ahead = int(frames_ahead)
 
     # -- the chain -----------------------------------------------------------------------------
     def _push(self, item, i: int = 0) -> None:
@@ -319,24 +418,38 @@ class Runtime:
                 f"{expected[0]!r} ({expected[1]}) is expected, at log time {fmt_time(m.log_time)}")
         return True
 
-    def _frames(self, m: LogMessage, deliver: bool) -> list[Frame]:
-        if m.topic == topics.VIDEO:  # decode-order packets: PyAV may hand back an earlier picture
-            pkt = VideoPacket.decode(m.data, at(m), m.log_time)
-            dec = self._decoders.get(m.topic)
-            if dec is None:
-                dec = self._decoders[m.topic] = VideoDecoder(pkt.fmt, m.topic, self.source)
-            if is_keyframe(pkt.data, "h264" if pkt.fmt == "h264" else "h265"):
-                self.keyframe_time[m.topic] = m.log_time
-            decoded = dec.pictures(pkt.data, pkt.t_ns)  # presentation time (log time is decode order)
-        else:  # still images
+    def _decode(self, m: LogMessage) -> _Decoded:
+        """The pictures of one video or image message, or the error decoding it gave (raised by
+        :meth:`_frames`, in the replay's order). Only this touches the decoders: with ``frames_ahead``
+        it runs in the decode thread, a few frames ahead of the chain."""
+        keyframe = False
+        try:
+            if m.topic == topics.VIDEO:  # decode-order packets: PyAV may hand back an earlier picture
+                pkt = VideoPacket.decode(m.data, at(m), m.log_time)
+                dec = self._decoders.get(m.topic)
+                if dec is None:
+                    dec = self._decoders[m.topic] = VideoDecoder(pkt.fmt, m.topic, self.source)
+                keyframe = is_keyframe(pkt.data, "h264" if pkt.fmt == "h264" else "h265")
+                # presentation time (log time is decode order)
+                return _Decoded(keyframe, dec.pictures(pkt.data, pkt.t_ns))
             import cv2
             import numpy as np
 
-            pkt = ImagePacket.decode(m.data, at(m))
+            pkt = ImagePacket.decode(m.data, at(m))  # still images
             img = cv2.imdecode(np.frombuffer(pkt.data, np.uint8), cv2.IMREAD_COLOR)
             if img is None:
                 raise BadInput(f"{self.source}: {m.topic}: undecodable {pkt.fmt} image at log time {fmt_time(m.log_time)}")
-            decoded = [(m.log_time, img, None)]
+            return _Decoded(False, [(m.log_time, img, None)])
+        except HarpyError as e:
+            return _Decoded(keyframe, [], e)
+
+    def _frames(self, m: LogMessage, deliver: bool, got: _Decoded | None = None) -> list[Frame]:
+        got = self._decode(m) if got is None else got
+        if got.keyframe:
+            self.keyframe_time[m.topic] = m.log_time
+        if got.error is not None:
+            raise got.error
+        decoded = got.pictures
         out = []
         for t, img, _ in decoded:
             size = self._frame_size.setdefault(m.topic, img.shape[:2])
@@ -368,14 +481,16 @@ class Runtime:
         elif start_ns is not None:
             read_from = _keyframe_before(reader, start_ns)
         delivered = 0
+        messages = _telemetry_first(reader.messages(start_ns=read_from, end_ns=end_ns))
+        ahead = _Ahead(messages, self._decode, self.frames_ahead) if self.frames_ahead > 0 else None
         try:
-            for m in _telemetry_first(reader.messages(start_ns=read_from, end_ns=end_ns)):
+            for m, got in (ahead if ahead is not None else ((m, None) for m in messages)):
                 key = replay_key(m)
                 deliver = (self.position is None or key > self.position) and (start_ns is None or m.log_time >= start_ns)
                 if not self._check_topic(m):
                     continue
                 if m.topic in FRAME_TOPICS:
-                    for fr in self._frames(m, deliver):
+                    for fr in self._frames(m, deliver, got):
                         self._push(fr)
                 if not deliver:
                     continue
@@ -394,6 +509,9 @@ class Runtime:
             if not str(e).startswith(self.source):
                 raise type(e)(f"{self.source}: {e}") from None
             raise
+        finally:
+            if ahead is not None:
+                ahead.close()
         self._eof()
         return None
 

@@ -114,3 +114,19 @@ def test_foreign_inputs_are_one_line(occlusion_short, tmp_path):
                  ("eval", tmp_path, "--truth", tmp_path)):
         r = harpy(*args)
         assert r.returncode == 1 and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, (args, r.stderr)
+
+
+def test_decode_ahead_is_how_a_run_executes_not_what_it_writes(small_log, tmp_path):
+    """``harpy run`` decoding in line (the default) and 2 frames ahead (``--decode-ahead 2``, a thread)
+    write the same bytes in every file; a count out of range or beside --shards is a one-line usage error."""
+    outs = {}
+    for n in (None, "2"):
+        out = tmp_path / f"run-{n}"
+        r = harpy("run", small_log, "-o", out, *(["--decode-ahead", n] if n else []))
+        assert r.returncode == 0, r.stderr
+        outs[n] = {p.name: p.read_bytes() for p in sorted(out.iterdir()) if p.is_file()}
+    assert outs["2"] == outs[None] and "tracks.parquet" in outs["2"]
+    r = harpy("run", small_log, "-o", tmp_path / "x", "--decode-ahead", "99")
+    assert r.returncode == 2 and "--decode-ahead" in r.stderr and r.stderr.count("\n") == 1
+    r = harpy("run", small_log, "-o", tmp_path / "y", "--decode-ahead", "1", "--shards", "2")
+    assert r.returncode == 2 and "--decode-ahead" in r.stderr and r.stderr.count("\n") == 1

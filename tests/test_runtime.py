@@ -250,3 +250,92 @@ def test_a_frame_of_another_size_is_a_clear_error(tmp_path):
     with pytest.raises(BadInput, match=r"sizes.mcap: /camera/image: frame of 64x48 px at log time .*first frame is 60x40"):
         collect(p, [Step("f", (Frame,), fn=lambda fr: (got.append(fr), [])[1])])
     assert len(got) == 2  # what came before is kept
+
+
+# -- frames decoded ahead by a thread (Runtime(frames_ahead=N), streams.runtime._Ahead) -------------
+def _seen(log, frames_ahead, steps=(), **kw):
+    """Every item the chain sees, in order (replay keys; frames by time, index and pixel sum), its
+    outputs, and the error the run ended with (type and text)."""
+    seen = []
+
+    def note(x):
+        seen.append(("m", replay_key(x)) if isinstance(x, LogMessage)
+                    else ("f", x.t_ns, x.index, int(x.image.sum()), None if x.luma is None else int(x.luma.sum())))
+        return [x]
+    out = []
+    rt = Runtime([Step("note", (LogMessage, Frame), fn=note), *steps], out.append, frames_ahead=frames_ahead)
+    err = None
+    try:
+        rt.run(LogReader(log), **kw)
+    except Exception as e:  # noqa: BLE001 - compared across the two ways
+        err = (type(e).__name__, str(e))
+    return seen, outputs(out), err, rt
+
+
+@pytest.mark.parametrize("ahead", [1, 2, 8])
+def test_decoding_ahead_changes_nothing(occlusion_short, ahead):
+    inline = _seen(occlusion_short, 0, chain())
+    got = _seen(occlusion_short, ahead, chain())
+    assert got[0] == inline[0] and got[1] == inline[1] and got[2] is inline[2] is None
+    assert got[3].frames == inline[3].frames > 0 and got[3].keyframe_time == inline[3].keyframe_time
+    # a range run (decoded from the keyframe before the start) and a stop then resume
+    t0 = LogReader(occlusion_short).start_time
+    kw = dict(start_ns=t0 + 4_550_000_000, end_ns=t0 + 8_000_000_000)
+    assert _seen(occlusion_short, ahead, **kw)[:3] == _seen(occlusion_short, 0, **kw)[:3]
+    assert _seen(occlusion_short, ahead, stop_after=333)[:3] == _seen(occlusion_short, 0, stop_after=333)[:3]
+
+
+def test_decoding_ahead_reports_damage_where_it_is(occlusion_short, tmp_path):
+    cut = truncated_copy(occlusion_short, tmp_path / "cut.mcap", 0.6)
+    inline, got = _seen(cut, 0, chain()), _seen(cut, 2, chain())
+    assert got[2][0] == "LogDamaged" and got[2] == inline[2]
+    assert got[0] == inline[0] and got[1] == inline[1] and len(got[0]) > 100
+
+
+def _with_garbage_packet(src, dst, nth):
+    """``src`` with its ``nth`` video packet replaced by an access unit of garbage NAL units."""
+    from harpy.schemas.foxglove import VideoPacket
+
+    r = LogReader(src)
+    k = 0
+    with LogWriter(dst) as w:
+        for ch in r.channels.values():
+            w.add_channel(ch.topic, ch.schema_name, ch.schema_encoding, ch.schema_data, ch.message_encoding)
+        for m in r.messages():
+            data = m.data
+            if m.topic == topics.VIDEO:
+                if k == nth:
+                    pkt = VideoPacket.decode(m.data)
+                    data = VideoPacket(t_ns=pkt.t_ns, data=b"\x00\x00\x00\x01\x65" + bytes(range(256)) * 4
+                                       + b"\x00\x00\x00\x01\x41" + b"\xff" * 64, fmt=pkt.fmt).encode()
+                k += 1
+            w.write(m.topic, m.log_time, data, m.publish_time)
+    return dst
+
+
+def test_decoding_ahead_reports_a_corrupt_packet_as_in_line(occlusion_short, tmp_path):
+    bad = _with_garbage_packet(occlusion_short, tmp_path / "bad.mcap", 37)
+    inline, got = _seen(bad, 0, chain()), _seen(bad, 2, chain())
+    assert inline[2][0] == "BadInput" and "bad.mcap: /camera/video: undecodable video packet at log time" in inline[2][1]
+    assert got[2] == inline[2] and got[0] == inline[0] and got[1] == inline[1]
+    assert sum(1 for x in got[0] if x[0] == "f") == 37  # every frame before it went through the chain
+
+
+def test_decoding_ahead_is_bounded_and_stops_with_the_run(occlusion_short):
+    import threading
+    import time
+
+    ahead, pushed, most = 2, [0], [0]
+    rt = Runtime([Step("slow", (Frame,), fn=lambda fr: (pushed.__setitem__(0, pushed[0] + 1), time.sleep(0.002), [])[2])],
+                 lambda _: None, frames_ahead=ahead)
+    decode = rt._decode
+
+    def counted(m):  # decodes begun beyond the frames the chain has taken
+        most[0] = max(most[0], counted.n - pushed[0])
+        counted.n += 1
+        return decode(m)
+    counted.n = 0
+    rt._decode = counted
+    rt.run(LogReader(occlusion_short), stop_after=400)
+    assert 0 < most[0] <= ahead  # it ran ahead, and never further than asked
+    assert not any(t.name == "harpy-decode" for t in threading.enumerate())  # stopped with the run

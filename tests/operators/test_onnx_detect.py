@@ -283,3 +283,61 @@ def test_fusion_averages_by_score_and_takes_one_box_a_pass():
 def test_padding_and_flip_fields_are_checked(field, value):
     with pytest.raises(BadInput, match=f"^{field} = "):
         OnnxConfig(**{"model": "m.onnx", field: value})
+
+
+@pytest.mark.parametrize("fill", ["grey", "mean", "reflect"])
+@pytest.mark.parametrize("pad", [0, 4])
+@pytest.mark.parametrize("size", [None, 64])
+def test_the_reused_input_holds_the_bytes_of_a_fresh_canvas(tmp_path, fill, pad, size):
+    """The input written into this thread's buffer is bit for bit the planes of the canvas OpenCV
+    builds (what the network saw before the buffer), frame after frame of the same geometry, after
+    a frame of another size, and where the margin's colour changes (mean)."""
+    import cv2
+
+    out = np.array([[[10, 10, 30, 20, 0.9, 0]]], np.float32)
+    meta = FREE if size is None else {k: v for k, v in FREE.items() if k != "gsd_m"}
+    det = OnnxConfig(str(constant_model(tmp_path / "m.onnx", out, meta, size=size)), pad_px=pad, pad_fill=fill).build()
+    rng = np.random.default_rng(0)
+    shapes = [(50, 70), (50, 70), (33, 90), (50, 70), (1, 9)]
+    for k, (h, w) in enumerate(shapes):
+        img = rng.integers(0, 256, (h, w, 3), np.uint8)
+        x, r, dx, dy = det._letterbox(img, 0.75 if size is None else 1.0)
+        x = x.copy()
+        if size is None:
+            nw, nh = max(1, round(w * 0.75)), max(1, round(h * 0.75))
+            ph, pw = x.shape[2:]
+        else:
+            nw, nh, ph, pw = max(1, round(w * r)), max(1, round(h * r)), size, size
+        src = cv2.resize(img, (nw, nh), interpolation=cv2.INTER_LINEAR)
+        want = det._planar_rgb(det._canvas(src, dy, dx, ph, pw))
+        assert x.dtype == want.dtype and x.shape == want.shape and x.tobytes() == want.tobytes(), (k, h, w)
+
+
+def test_the_shipped_models_bits_do_not_depend_on_how_the_session_runs(occlusion_short):
+    """Our session (2 threads that sleep between runs) gives the network outputs, bit for bit, of
+    sessions whose threads spin (ONNX Runtime's default) and of 1 and 4 threads, on frames of a
+    recording at their working ground resolution."""
+    import onnxruntime as ort
+
+    from harpy.pipeline import DEFAULT_MODEL
+    from harpy.schemas import topics
+    from harpy.streams.reader import LogReader
+    from harpy.streams.runtime import Runtime, Step
+    from harpy.schemas.messages import Frame
+
+    frames = []
+    Runtime([Step("f", (Frame,), fn=lambda fr: (frames.append(fr.image), [])[1])], lambda _: None).run(
+        LogReader(occlusion_short), stop_after=400)
+    assert len(frames) >= 3
+    det = OnnxConfig(str(DEFAULT_MODEL)).build()
+    xs = [det._letterbox(img, 0.75)[0].copy() for img in frames[:3]]
+    ours = [det.sess.run(None, {det.input_name: x})[0] for x in xs]
+    for threads, spin in ((2, "1"), (1, "1"), (4, "0")):
+        so = ort.SessionOptions()
+        so.intra_op_num_threads, so.inter_op_num_threads = threads, 1
+        so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        so.add_session_config_entry("session.intra_op.allow_spinning", spin)
+        other = ort.InferenceSession(str(DEFAULT_MODEL), so, providers=["CPUExecutionProvider"])
+        for x, a in zip(xs, ours):
+            assert other.run(None, {det.input_name: x})[0].tobytes() == a.tobytes(), (threads, spin)
