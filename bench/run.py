@@ -496,9 +496,10 @@ def ahead_row(rounds: int = 2) -> bool:
                                               "--decode-ahead", str(ahead)])
                 runs[ahead].append((wall, cpu, mb, os.getloadavg()[0]))
                 digests[ahead] = {p.name: p.read_bytes() for p in sorted(out.iterdir()) if p.is_file()}
+                frames = json.loads(digests[ahead]["run.json"])["frames"]
                 shutil.rmtree(out)
     same = digests[0] == digests[2]
-    print(f"\nharpy run of {log.name} (600 frames), decode in line (--decode-ahead 0, the default) against 2 "
+    print(f"\nharpy run of {log.name} ({frames} frames), decode in line (--decode-ahead 0, the default) against 2 "
           f"frames ahead, alternated {rounds} times")
     print(f"  {'decode':<10} {'wall s':>7} {'CPU s':>7} {'peak RSS MB':>12} {'load':>5}")
     for ahead, rs in runs.items():
