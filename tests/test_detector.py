@@ -379,3 +379,74 @@ def test_hard_negatives_need_an_onnx_init(tmp_path, capsys):
     assert train.main(["--synth", "16", "--steps", "1", "--batch", "2", "--cache", str(tmp_path), "--nadir-frac", "0.3",
                        "--nadir-hard", "0.5", "-o", str(tmp_path / "m.onnx")]) == 2
     assert "--nadir-hard mines false detections" in capsys.readouterr().err
+
+
+def test_export_pipeline_looks_each_do_what_they_say_and_are_off_by_default(tmp_path):
+    pytest.importorskip("torch", reason="training needs the optional 'train' extra (torch); make model installs it")
+    from harpy.detector import train
+
+    img, lab = train.nadir_set(("kit-ais",), _tiny_nadir_set(tmp_path))[0]
+    a, la = train.augment_nadir(np.random.default_rng(4), img, lab)
+    b, lb = train.augment_nadir(np.random.default_rng(4), img, lab, looks=train.NadirLooks(noise=0.0, rotate=0.0))
+    assert np.array_equal(a, b) and np.array_equal(la, lb)  # off: the same crop from the same draws
+    flat = np.full((train.CROP, train.CROP, 3), 120, np.uint8)
+    box = np.array([[100, 120, 145, 138, 1, 0], [20, 20, 38, 65, 1, 0]], np.float32)  # 45 x 18 and 18 x 45 px
+    # salt-and-pepper: specks near black and near white, a few percent of the pixels at most
+    n = train._noise_look(np.random.default_rng(0), flat)
+    dev = np.abs(n.astype(int) - 120).max(2)
+    assert 0.002 < (dev > 30).mean() < 0.1 and n.min() < 60 and n.max() > 180
+    # rotation: black or grey corners, the boxes redrawn round the turned boxes (wider), the image turned
+    widened, corners = [], set()
+    for k in range(8):
+        r, lr = train._rotate_look(np.random.default_rng(k), flat, box)
+        corners.add(int(min(r[0, 0, 0], r[0, -1, 0], r[-1, 0, 0], r[-1, -1, 0])))  # the darkest corner
+        w0, w1 = box[0, 2] - box[0, 0], lr[0, 2] - lr[0, 0]
+        h0, h1 = box[0, 3] - box[0, 1], lr[0, 3] - lr[0, 1]
+        widened.append(h1 / h0)
+        assert w1 >= w0 - 1e-3 and h1 >= h0 - 1e-3  # never tighter than the unturned box
+        np.testing.assert_allclose((lr[:, :2] + lr[:, 2:4]) / 2, (box[:, :2] + box[:, 2:4]) / 2, atol=25)
+    assert max(corners) < 120 and 0 in corners and max(widened) > 1.1  # black or grey fill
+    # cut-out: black squares; a vehicle over half under them is ignored, the others kept
+    seen_ignored = False
+    for k in range(40):
+        c, lc = train._cutout_look(np.random.default_rng(k), flat, box)
+        black = (c.max(2) == 0)
+        assert 16 * 16 <= black.sum() <= 3 * 56 * 56 and set(np.unique(c)) <= {0, 120}
+        for row, orig in zip(lc, box):
+            x0, y0, x1, y1 = row[:4].astype(int)
+            covered = black[y0:y1, x0:x1].mean()
+            assert row[4] == (0.3 if covered > 0.5 else orig[4])
+            seen_ignored |= bool(row[4] < 0.5)
+        assert np.array_equal(lc[:, :4], box[:, :4])
+    assert seen_ignored
+    # exposure: the mean moves, up or down, by up to about a quarter of full scale; hue: channels apart
+    means = [train._exposure_look(np.random.default_rng(k), flat).mean() for k in range(12)]
+    assert min(means) < 110 and max(means) > 130 and max(abs(m - 120) for m in means) < 0.25 * 255 + 1
+    hue = train._hue_look(np.random.default_rng(3), flat)
+    assert np.ptp(hue.reshape(-1, 3).mean(0)) > 3
+    # through augment_nadir: with every look on, the crop has black pixels (corners or squares)
+    d, ld = train.augment_nadir(np.random.default_rng(5), img, lab,
+                                looks=train.NadirLooks(noise=1.0, rotate=1.0, cutout=1.0, exposure=1.0, hue=1.0))
+    assert d.shape == (train.CROP, train.CROP, 3) and ((ld[:, :4] >= 0) & (ld[:, :4] <= train.CROP)).all()
+    assert (d.max(2) < 10).mean() > 0.005
+
+
+def test_nadir_parts_of_another_set_are_read_with_square_pixels(tmp_path):
+    pytest.importorskip("torch", reason="training needs the optional 'train' extra (torch); make model installs it")
+    from harpy.detector import train
+
+    folder = tmp_path / "cars-overhead-view" / "junkyard"
+    (folder / "images").mkdir(parents=True)
+    (folder / "labels").mkdir()
+    img = np.full((416, 416, 3), 90, np.uint8)
+    w = 36 / (16 / 9)  # 1.8 x 4.5 m cars at 0.05 m/px along y, the frame squeezed along x by 16/9
+    lines = [f"0 {(60 + 60 * j) / 416:.6f} 0.5 {w / 416:.6f} {90 / 416:.6f}" for j in range(5)]
+    cv2.imwrite(str(folder / "images" / "cars1.png"), img)
+    (folder / "labels" / "cars1.txt").write_text("\n".join(lines) + "\n")
+    _tiny_nadir_set(tmp_path)
+    data = train.nadir_set(("kit-ais", "cars-overhead-view/junkyard"), tmp_path)
+    assert len(data) == 3
+    im, lab = data[2]
+    assert im.shape == (104, 185, 3) and lab[:, 5].tolist() == [0] * 5
+    np.testing.assert_allclose(np.median(lab[:, 2] - lab[:, 0]), 9, rtol=0.05)  # square pixels at 0.2 m/px
+    np.testing.assert_allclose(np.median(lab[:, 3] - lab[:, 1]), 22.5, rtol=0.02)

@@ -109,3 +109,36 @@ def test_the_fetched_set_reads_and_resamples_to_working_size():
     assert n_img == 117 and n_box == 3489  # ../data/README.md's counts
     assert len({real.scene_of(n) for n in names}) == 7
     assert np.median(car_px) == pytest.approx(real.CAR_LENGTH_M / real.WORKING_GSD_M, rel=0.03)
+
+
+def test_a_stretched_export_is_resampled_to_square_pixels_along_each_axis():
+    img = np.zeros((416, 416, 3), np.uint8)
+    # cars 1.8 x 4.5 m along y at 0.05 m/px along y, squeezed along x by 16/9 (a 16:9 frame stretched square)
+    w = 36 / (16 / 9)
+    boxes = np.array([[100, 100, 100 + w, 190], [200, 50, 200 + w, 140]], float)
+    out, b, scale = real.to_working_resolution(img, boxes, pixel_aspect=16 / 9)
+    assert scale == pytest.approx(0.25)  # along y, from the cars' length
+    assert out.shape == (104, round(416 * 0.25 * 16 / 9), 3)
+    wh = np.c_[b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]]
+    np.testing.assert_allclose(wh, [[9, 22.5]] * 2, rtol=0.02)  # 1.8 x 4.5 m at 0.2 m/px: square pixels again
+    _, b1, s1 = real.to_working_resolution(img, boxes)  # as if square: the cars come out too thin
+    assert s1 == pytest.approx(0.25) and (b1[:, 2] - b1[:, 0]).max() < 6
+
+
+def test_parts_of_other_sets_are_named_set_slash_part_with_their_licence_and_aspect(tmp_path):
+    folder = tmp_path / "cars-overhead-view"
+    for part, (bw, bh) in (("junkyard", (20, 90)), ("junkyard-augmented", (90, 20))):  # the second turned a quarter
+        (folder / part / "images").mkdir(parents=True)
+        (folder / part / "labels").mkdir(parents=True)
+        cv2.imwrite(str(folder / part / "images" / "cars1.png"), np.zeros((416, 416, 3), np.uint8))
+        (folder / part / "labels" / "cars1.txt").write_text(f"0 0.5 0.5 {bw / 416:.6f} {bh / 416:.6f}\n")
+    assert real.split_part("cars-overhead-view/junkyard") == ("cars-overhead-view", "junkyard")
+    assert real.split_part("kit-ais") == (real.DEFAULT_SET, "kit-ais")
+    assert real.shippable("kit-ais") and real.shippable("cars-overhead-view/junkyard")
+    assert not real.shippable("minsk-drone") and not real.shippable("nope/junkyard")
+    (a,) = real.iter_images(tmp_path, "cars-overhead-view")  # the default part alone
+    assert a.name == "junkyard/cars1.png" and a.pixel_aspect == pytest.approx(16 / 9)
+    (t,) = real.iter_images(tmp_path, "cars-overhead-view", parts=("junkyard-augmented",))
+    assert t.pixel_aspect == pytest.approx(9 / 16)  # cars along x: the squeeze is along y
+    with pytest.raises(BadInput, match="no part"):
+        list(real.iter_images(tmp_path, "cars-overhead-view", parts=("kit-ais",)))

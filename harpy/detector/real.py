@@ -8,6 +8,9 @@ licence or camera differs, each part laid out as Ultralytics/Roboflow export it:
         kit-ais/images/*.png       kit-ais/labels/*.txt        (KIT AIS, CC BY 3.0)
         minsk-drone/images/*.jpg   minsk-drone/labels/*.txt    (Y. Kharuzhy / Minsk OSM, CC BY-SA)
         minsk-oblique/...          (the same source's oblique stills: read only when asked for)
+    ../data/cars-overhead-view/
+        junkyard/...               (Roboflow "Cars - Overhead View" v3, Public Domain: valid + test)
+        junkyard-augmented/...     (its 3x augmented train split: read only when asked for)
 
 A label file has one ``class cx cy w h`` line per box, normalised to the image's size. The set's
 README (``../data/README.md``) says where each part comes from, its licence and its counts; the
@@ -54,9 +57,37 @@ SETS = {
         "names": ("car", "truck", "bus", "minibus", "cyclist"),
         "vehicles": (0, 1, 2, 3),  # cyclists are not vehicles to the detector
         "car": 0,
+        "shippable": ("kit-ais",),  # parts whose licence allows shipping weights trained on them (minsk: CC BY-SA)
+    },
+    # "Cars - Overhead View" v3 (Roboflow Universe, Public Domain): a nadir drone video over a car lot,
+    # 416 x 416 frames stretched from 16:9 (a pixel covers 16/9 as much ground along x as along y)
+    "cars-overhead-view": {
+        "parts": ("junkyard",),  # the export's valid + test frames, not augmented
+        "extra_parts": ("junkyard-augmented",),  # its 3x augmented train split (flips, quarter turns, +-5 degrees)
+        "names": ("car",),
+        "vehicles": (0,),
+        "car": 0,
+        "shippable": ("junkyard", "junkyard-augmented"),
+        "pixel_aspect": {"junkyard": 16 / 9},  # the augmented part's quarter turns swap the axes: per image
     },
 }
 DEFAULT_SET = "aerial-cars-minsk-kit"
+
+
+def split_part(name: str) -> tuple[str, str]:
+    """``SET/PART`` or a bare ``PART`` of the default set, as (set, part).
+
+    >>> split_part("kit-ais"), split_part("cars-overhead-view/junkyard")
+    (('aerial-cars-minsk-kit', 'kit-ais'), ('cars-overhead-view', 'junkyard'))
+    """
+    set_name, _, part = name.rpartition("/")
+    return (set_name or DEFAULT_SET), part
+
+
+def shippable(name: str) -> bool:
+    """Whether the licence of part ``name`` (``SET/PART`` or ``PART``) allows shipping weights trained on it."""
+    set_name, part = split_part(name)
+    return part in SETS.get(set_name, {}).get("shippable", ())
 
 
 @dataclass(frozen=True)
@@ -70,6 +101,7 @@ class RealImage:
     boxes: np.ndarray
     classes: np.ndarray
     gsd_m: float | None
+    pixel_aspect: float = 1.0  # ground size of a pixel along x over along y (1: square; a stretched export: not)
 
 
 def default_root() -> Path:
@@ -136,7 +168,12 @@ def iter_images(root: Path | None = None, set_name: str = DEFAULT_SET, parts: tu
             if vehicles_only:
                 keep = np.isin(cls, spec["vehicles"])
                 boxes, cls = boxes[keep], cls[keep]
-            yield RealImage(f"{part}/{p.name}", cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), boxes, cls, None)
+            aspect = spec.get("pixel_aspect", {}).get(part)
+            if aspect is None and "pixel_aspect" in spec and len(boxes):  # turned a quarter or not: by the cars
+                w_px, h_px = np.median(boxes[:, 2] - boxes[:, 0]), np.median(boxes[:, 3] - boxes[:, 1])
+                a0 = next(iter(spec["pixel_aspect"].values()))
+                aspect = a0 if h_px >= w_px else 1.0 / a0
+            yield RealImage(f"{part}/{p.name}", cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), boxes, cls, None, aspect or 1.0)
 
 
 def load(root: Path | None = None, set_name: str = DEFAULT_SET, parts: tuple[str, ...] | None = None
@@ -184,22 +221,25 @@ def estimate_gsd(boxes: np.ndarray, classes: np.ndarray | None = None, car_class
 
 def to_working_resolution(image: np.ndarray, boxes: np.ndarray, gsd_m: float | None = None,
                           classes: np.ndarray | None = None, target_gsd_m: float = WORKING_GSD_M,
-                          car_class: int = 0) -> tuple[np.ndarray, np.ndarray, float]:
+                          car_class: int = 0, pixel_aspect: float = 1.0) -> tuple[np.ndarray, np.ndarray, float]:
     """Resample ``image`` and ``boxes`` so that one pixel is ``target_gsd_m`` on the ground.
 
-    ``gsd_m`` is the image's own ground resolution; when None it is measured from the labelled
-    cars (:func:`estimate_gsd`). Returns (image, boxes, scale), ``scale`` the factor applied
-    (``gsd_m / target_gsd_m``: below 1 shrinks, with area averaging; above 1 enlarges, bilinear).
-    An image with neither a ground resolution nor a car is returned as it is (scale 1).
-    Raising ``target_gsd_m`` makes the cars smaller.
+    ``gsd_m`` is the image's own ground resolution (along y); when None it is measured from the
+    labelled cars (:func:`estimate_gsd`, their boxes' x first stretched by ``pixel_aspect``).
+    ``pixel_aspect``: a pixel's ground size along x over along y (a 16:9 frame stretched to a
+    square: 16/9), so x is resampled by that much more and the result has square pixels. Returns
+    (image, boxes, scale), ``scale`` the factor applied along y (``gsd_m / target_gsd_m``: below 1
+    shrinks, with area averaging; above 1 enlarges, bilinear). An image with neither a ground
+    resolution nor a car is returned as it is (scale 1). Raising ``target_gsd_m`` makes the cars smaller.
     """
-    g = gsd_m if gsd_m is not None else estimate_gsd(boxes, classes, car_class)
+    b0 = np.asarray(boxes, float).reshape(-1, 4)
+    g = gsd_m if gsd_m is not None else estimate_gsd(b0 * [pixel_aspect, 1, pixel_aspect, 1], classes, car_class)
     if g is None or not np.isfinite(g) or g <= 0:
-        return image, np.asarray(boxes, float).reshape(-1, 4), 1.0
+        return image, b0, 1.0
     scale = g / target_gsd_m
     h, w = image.shape[:2]
-    nw, nh = max(1, round(w * scale)), max(1, round(h * scale))
-    interp = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
+    nw, nh = max(1, round(w * scale * pixel_aspect)), max(1, round(h * scale))
+    interp = cv2.INTER_AREA if scale * max(1.0, pixel_aspect) < 1 else cv2.INTER_LINEAR  # shrinking both ways: area
     out = cv2.resize(image, (nw, nh), interpolation=interp)
     b = np.asarray(boxes, float).reshape(-1, 4) * [nw / w, nh / h, nw / w, nh / h]  # each axis's exact factor
     return out, b, scale

@@ -33,7 +33,10 @@ Training data, each batch drawn from three sources in shares given on the comman
   Minsk part (CC BY-SA) is not for training: the licence of the weights would be unsettled.
   ``--nadir-export``, ``--nadir-shade``, ``--nadir-hard`` give shares of these crops other looks
   (:class:`NadirLooks`: squeezed, shrunk and JPEG'd like a dataset export; shaded; centred on the
-  init model's false detections); off by default, drawing nothing.
+  init model's false detections), and ``--nadir-noise``, ``--nadir-rotate``, ``--nadir-cutout``,
+  ``--nadir-exposure``, ``--nadir-hue`` what an export or a user's pipeline does to a still
+  (salt-and-pepper specks, small rotations with black corners and boxes redrawn round the turned
+  ones, black squares, exposure shifts, a colour cast); off by default, drawing nothing.
 
 ``../shared/data/aerial-cars`` is never read here: it is the real-image evaluation set (and a
 copy of the same originals, so the KIT AIS scenes in it are trained-on once ``kit-ais`` is).
@@ -77,8 +80,9 @@ CROP = 256
 STRIDE = 4
 NAMES = ["car", "van", "truck", "bus"]
 PAD_GREY = 114  # what operators.onnx_detect fills its margin with (pad_fill grey)
-# the real nadir set's classes (car truck bus minibus; cyclists are dropped by the loader) as ours
-NADIR_CLASS = {0: 0, 1: 2, 2: 3, 3: 1}
+# the real nadir sets' class names (car truck bus minibus; cyclists are dropped by the loader) as ours
+NAME_CLASS = {"car": 0, "van": 1, "minibus": 1, "truck": 2, "bus": 3}
+PIPELINE_LOOKS = ("noise", "rotate", "cutout", "exposure", "hue")  # NadirLooks' export-pipeline fields, in its order
 
 
 def conv(cin, cout, s=1, d=1):
@@ -179,12 +183,15 @@ def nadir_set(parts: tuple[str, ...] = ("kit-ais",), root: Path | None = None) -
     the labelled cars' median length, :func:`harpy.detector.real.estimate_gsd`). Raises
     :class:`streams.errors.BadInput` naming the folder when the set is absent."""
     out = []
-    for r in real_images.iter_images(root, parts=tuple(parts)):
-        img, boxes, _ = real_images.to_working_resolution(r.image, r.boxes, r.gsd_m, r.classes,
-                                                          target_gsd_m=synth.WORK_GSD_M)
-        cls = np.array([NADIR_CLASS.get(int(c), 0) for c in r.classes], np.float32)
-        lab = np.c_[boxes, np.ones(len(boxes)), cls].astype(np.float32).reshape(-1, 6)
-        out.append((np.ascontiguousarray(img[..., ::-1]), lab))
+    for part in parts:
+        set_name, name = real_images.split_part(part)
+        names = real_images.SETS[set_name]["names"] if set_name in real_images.SETS else ()
+        for r in real_images.iter_images(root, set_name, parts=(name,)):
+            img, boxes, _ = real_images.to_working_resolution(r.image, r.boxes, r.gsd_m, r.classes,
+                                                              target_gsd_m=synth.WORK_GSD_M, pixel_aspect=r.pixel_aspect)
+            cls = np.array([NAME_CLASS.get(names[int(c)], 0) for c in r.classes], np.float32)
+            lab = np.c_[boxes, np.ones(len(boxes)), cls].astype(np.float32).reshape(-1, 6)
+            out.append((np.ascontiguousarray(img[..., ::-1]), lab))
     return out
 
 
@@ -201,14 +208,35 @@ class NadirLooks:
     resolution (bilinear). ``shade``: a shadow (a dark band or blob, brightness x0.35-0.7) over
     part of the crop, cars included: shaded and dark cars. ``hard``: the crop centred on a false
     detection of the init model in the still (a hard negative: roofs, markings, kerbs), mined once
-    at the start (:func:`mine_false_detections`)."""
+    at the start (:func:`mine_false_detections`).
+
+    Then what a dataset export or a user's own pipeline does to a real still, after the crop and
+    its colour jitter (:func:`_pipeline_look`, in this order): ``rotate``: turned by up to 10
+    degrees about the crop's centre, the corners black or grey (a rotation of the whole frame),
+    each box redrawn as the axis-aligned box round its turned box (as Roboflow redraws them: a car
+    turned 7 degrees gets a box about 30% wider); ``exposure``: brightness shifted and contrast
+    scaled by up to 25% each; ``hue``: a colour cast (one channel's gain up to +-15%, as a
+    video's purple or a camera's white balance); ``cutout``: one to three black squares of 16-56
+    px (a vehicle over half under one is ignored, neither vehicle nor background); ``noise``:
+    salt-and-pepper specks on 0.3-2% of the pixels of the crop shrunk by 0.6-0.9 and enlarged back
+    (the specks of a 416 px export, resampled up by ``--gsd``)."""
 
     export: float = 0.0
     shade: float = 0.0
     hard: float = 0.0
+    # what an export or a user's pipeline does to a real still (Roboflow's augmented train split of
+    # aerial-cars: :func:`_pipeline_look`); each a fraction of the crops, 0 off and drawing nothing
+    noise: float = 0.0
+    rotate: float = 0.0
+    cutout: float = 0.0
+    exposure: float = 0.0
+    hue: float = 0.0
 
     def any(self) -> bool:
-        return self.export > 0 or self.shade > 0 or self.hard > 0
+        return any(v > 0 for v in (self.export, self.shade, self.hard, *self.pipeline()))
+
+    def pipeline(self) -> tuple[float, ...]:
+        return self.noise, self.rotate, self.cutout, self.exposure, self.hue
 
 
 def _export_look(rng, img):
@@ -239,6 +267,72 @@ def _shade(rng, img):
     out = img.astype(np.float32) * (1 - mask[..., None] * (1 - k))
     out[..., 0] *= 1 + 0.08 * mask  # shade is a little bluer than sunlight
     return np.clip(out, 0, 255).astype(np.uint8)
+
+
+def _rotate_look(rng, img, lab):
+    """``img`` turned by up to 10 degrees about its centre, corners black or grey; boxes round the turned boxes."""
+    h, w = img.shape[:2]
+    R = cv2.getRotationMatrix2D((w / 2, h / 2), float(rng.uniform(-10, 10)), 1.0)
+    fill = (0, 0, 0) if rng.random() < 0.7 else (PAD_GREY,) * 3
+    out = cv2.warpAffine(img, R, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
+    return out, _boxes_after(lab, R)
+
+
+def _exposure_look(rng, img):
+    """Brightness shifted by up to +-25% of full scale and contrast scaled by 0.75-1.25 about mid-grey."""
+    g = rng.uniform(0.75, 1.25)
+    b = rng.uniform(-0.25, 0.25) * 255
+    return np.clip((img.astype(np.float32) - 128) * g + 128 + b, 0, 255).astype(np.uint8)
+
+
+def _hue_look(rng, img):
+    """A colour cast: each channel's gain 0.85-1.15 (a purple video, a camera's white balance)."""
+    return np.clip(img.astype(np.float32) * rng.uniform(0.85, 1.15, 3), 0, 255).astype(np.uint8)
+
+
+def _cutout_look(rng, img, lab):
+    """One to three black squares of 16-56 px; a vehicle over half under them is ignored (visible 0.3)."""
+    h, w = img.shape[:2]
+    out = img.copy()
+    mask = np.zeros((h, w), bool)
+    for _ in range(int(rng.integers(1, 4))):
+        s = int(rng.integers(16, 57))
+        x, y = int(rng.integers(0, w - s + 1)), int(rng.integers(0, h - s + 1))
+        mask[y:y + s, x:x + s] = True
+    out[mask] = 0
+    lab = lab.copy()
+    for r in lab:
+        x0, y0, x1, y1 = (int(round(v)) for v in r[:4])
+        if x1 > x0 and y1 > y0 and mask[y0:y1, x0:x1].mean() > 0.5:
+            r[4] = min(r[4], 0.3)
+    return out, lab
+
+
+def _noise_look(rng, img):
+    """Salt-and-pepper specks on 0.3-2% of the pixels of ``img`` shrunk by 0.6-0.9, enlarged back (bilinear)."""
+    h, w = img.shape[:2]
+    f = rng.uniform(0.6, 0.9)
+    small = cv2.resize(img, (max(8, round(w * f)), max(8, round(h * f))), interpolation=cv2.INTER_AREA)
+    hit = rng.random(small.shape[:2]) < rng.uniform(0.003, 0.02)
+    salt = rng.random(small.shape[:2]) < 0.5
+    small[hit & salt] = 255
+    small[hit & ~salt] = 0
+    return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+
+
+def _pipeline_look(rng, looks, img, lab):
+    """:class:`NadirLooks`' export-pipeline looks on a crop, each with its own probability (none drawn when 0)."""
+    if looks.rotate > 0 and rng.random() < looks.rotate:
+        img, lab = _rotate_look(rng, img, lab)
+    if looks.exposure > 0 and rng.random() < looks.exposure:
+        img = _exposure_look(rng, img)
+    if looks.hue > 0 and rng.random() < looks.hue:
+        img = _hue_look(rng, img)
+    if looks.cutout > 0 and rng.random() < looks.cutout:
+        img, lab = _cutout_look(rng, img, lab)
+    if looks.noise > 0 and rng.random() < looks.noise:
+        img = _noise_look(rng, img)
+    return img, lab
 
 
 def mine_false_detections(model: Path, nadir_data: list, iou: float = 0.2) -> list:
@@ -298,7 +392,10 @@ def augment_nadir(rng, img, lab, scale_range=(0.85, 1.2), looks: NadirLooks = Na
                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         out = synth._photometric(rng, out)
         out[inside == 0] = PAD_GREY  # the margin stays the grey inference pads with, whatever the jitter
-    return out, _boxes_after(lab, M)
+    lab = _boxes_after(lab, M)
+    if any(v > 0 for v in looks.pipeline()):
+        out, lab = _pipeline_look(rng, looks, out, lab)
+    return out, lab
 
 
 def _boxes_after(lab, M):
@@ -593,8 +690,9 @@ def main(argv=None) -> int:
     ap.add_argument("--real-frac", type=float, default=0.2, help="fraction of each batch from the CC BY road images")
     ap.add_argument("--nadir-frac", type=float, default=0.0, help="fraction of each batch from real nadir stills "
                     "(harpy.detector.real, $HARPY_REAL_DATA or ../data; default 0: none read)")
-    ap.add_argument("--nadir-parts", default="kit-ais", help="parts of the real nadir set to train on, comma-separated "
-                    "(default kit-ais, CC BY 3.0)")
+    ap.add_argument("--nadir-parts", default="kit-ais", help="parts of the real nadir sets to train on, comma-separated, "
+                    "PART of aerial-cars-minsk-kit or SET/PART (default kit-ais, CC BY 3.0; cars-overhead-view/junkyard: "
+                    "Public Domain)")
     ap.add_argument("--nadir-box-weight", type=float, default=1.0, help="weight of the nadir crops' box loss (0: "
                     "heatmap and class only)")
     ap.add_argument("--nadir-export", type=float, default=0.0, help="fraction of the nadir crops squeezed, shrunk to "
@@ -602,6 +700,13 @@ def main(argv=None) -> int:
     ap.add_argument("--nadir-shade", type=float, default=0.0, help="fraction of the nadir crops given a soft shadow")
     ap.add_argument("--nadir-hard", type=float, default=0.0, help="fraction of the nadir crops centred on a false "
                     "detection of the --init ONNX model in the still (hard negatives mined once at the start)")
+    for name, what in (("noise", "salt-and-pepper specks (0.3-2%% of the pixels at 0.6-0.9 the size)"),
+                       ("rotate", "turned by up to 10 degrees, corners black or grey, boxes redrawn round the turned boxes"),
+                       ("cutout", "one to three black squares"),
+                       ("exposure", "brightness and contrast shifted by up to 25%%"),
+                       ("hue", "a colour cast (channel gains 0.85-1.15)")):
+        ap.add_argument(f"--nadir-{name}", type=float, default=0.0, help=f"fraction of the nadir crops given {what}, "
+                        "as an export or a user's pipeline treats a still (NadirLooks; default 0)")
     ap.add_argument("--init", help="start from these weights (a .pt of this trainer, or an ONNX file it exported) "
                     "instead of random ones")
     ap.add_argument("--pad-frac", type=float, default=0.0, help="fraction of crops given a grey margin, 0-1 (default "
@@ -614,7 +719,8 @@ def main(argv=None) -> int:
     ap.add_argument("--export-only", action="store_true", help="export and calibrate the weights OUT.pt, no training")
     a = ap.parse_args(argv)
     for flag, v in (("--real-frac", a.real_frac), ("--nadir-frac", a.nadir_frac), ("--nadir-box-weight", a.nadir_box_weight),
-                    ("--nadir-export", a.nadir_export), ("--nadir-shade", a.nadir_shade), ("--nadir-hard", a.nadir_hard)):
+                    ("--nadir-export", a.nadir_export), ("--nadir-shade", a.nadir_shade), ("--nadir-hard", a.nadir_hard),
+                    *((f"--nadir-{k}", getattr(a, f"nadir_{k}")) for k in PIPELINE_LOOKS)):
         if not 0.0 <= v <= 1.0:
             ap.error(f"{flag} {v:g}: from 0 to 1")
     if a.real_frac + a.nadir_frac > 1.0:
@@ -625,7 +731,7 @@ def main(argv=None) -> int:
         print(f"harpy.detector.train: --init {a.init}: no such file", file=sys.stderr)
         return 2
     parts = tuple(p for p in a.nadir_parts.split(",") if p)
-    if a.nadir_frac > 0 and any(p not in ("kit-ais",) for p in parts):
+    if a.nadir_frac > 0 and not all(real_images.shippable(p) for p in parts):
         print(f"warning: training on {', '.join(parts)}: check its licence allows shipped weights "
               "(../data/README.md; minsk-drone is CC BY-SA)", file=sys.stderr)
     if not 0 <= a.pad_frac <= 1:
@@ -655,7 +761,7 @@ def main(argv=None) -> int:
         return 2
     print(f"data: {len(syn)} simulator images ({a.plain} plain), {len(real)} CC BY road images, {len(nadir)} real nadir stills "
           f"({sum(len(l) for _, l in nadir)} vehicles) ({time.time() - t0:.0f} s)", flush=True)
-    looks = NadirLooks(a.nadir_export, a.nadir_shade, a.nadir_hard)
+    looks = NadirLooks(a.nadir_export, a.nadir_shade, a.nadir_hard, *(getattr(a, f"nadir_{k}") for k in PIPELINE_LOOKS))
     hard = None
     if a.nadir_hard > 0:
         if not nadir or not a.init or Path(a.init).suffix != ".onnx":
@@ -704,7 +810,7 @@ def main(argv=None) -> int:
         args["nadir_frac"] = a.nadir_frac
         if a.nadir_box_weight != 1:
             args["nadir_box_weight"] = a.nadir_box_weight
-        for k in ("nadir_export", "nadir_shade", "nadir_hard"):
+        for k in ("nadir_export", "nadir_shade", "nadir_hard", *(f"nadir_{k}" for k in PIPELINE_LOOKS)):
             if getattr(a, k):
                 args[k] = getattr(a, k)
         if hard is not None:
