@@ -408,16 +408,18 @@ def test_export_pipeline_looks_each_do_what_they_say_and_are_off_by_default(tmp_
     assert max(corners) < 120 and 0 in corners and max(widened) > 1.1  # black or grey fill
     # cut-out: black squares; a vehicle over half under them is ignored, the others kept
     seen_ignored = False
+    small = np.full((40, 40, 3), 120, np.uint8)
+    sbox = np.array([[10, 10, 22, 22, 1, 0], [25, 5, 35, 35, 1, 0]], np.float32)
     for k in range(40):
-        c, lc = train._cutout_look(np.random.default_rng(k), flat, box)
+        c, lc = train._cutout_look(np.random.default_rng(k), small, sbox)
         black = (c.max(2) == 0)
-        assert 16 * 16 <= black.sum() <= 3 * 56 * 56 and set(np.unique(c)) <= {0, 120}
-        for row, orig in zip(lc, box):
+        assert 8 * 8 <= black.sum() <= 10 * 16 * 16 and set(np.unique(c)) <= {0, 120}
+        for row, orig in zip(lc, sbox):
             x0, y0, x1, y1 = row[:4].astype(int)
             covered = black[y0:y1, x0:x1].mean()
             assert row[4] == (0.3 if covered > 0.5 else orig[4])
             seen_ignored |= bool(row[4] < 0.5)
-        assert np.array_equal(lc[:, :4], box[:, :4])
+        assert np.array_equal(lc[:, :4], sbox[:, :4])
     assert seen_ignored
     # exposure: the mean moves, up or down, by up to about a quarter of full scale; hue: channels apart
     means = [train._exposure_look(np.random.default_rng(k), flat).mean() for k in range(12)]
@@ -428,7 +430,7 @@ def test_export_pipeline_looks_each_do_what_they_say_and_are_off_by_default(tmp_
     d, ld = train.augment_nadir(np.random.default_rng(5), img, lab,
                                 looks=train.NadirLooks(noise=1.0, rotate=1.0, cutout=1.0, exposure=1.0, hue=1.0))
     assert d.shape == (train.CROP, train.CROP, 3) and ((ld[:, :4] >= 0) & (ld[:, :4] <= train.CROP)).all()
-    assert (d.max(2) < 10).mean() > 0.005
+    assert (d.max(2) < 10).mean() > 0.002
 
 
 def test_nadir_parts_of_another_set_are_read_with_square_pixels(tmp_path):

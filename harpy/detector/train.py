@@ -216,8 +216,8 @@ class NadirLooks:
     each box redrawn as the axis-aligned box round its turned box (as Roboflow redraws them: a car
     turned 7 degrees gets a box about 30% wider); ``exposure``: brightness shifted and contrast
     scaled by up to 25% each; ``hue``: a colour cast (one channel's gain up to +-15%, as a
-    video's purple or a camera's white balance); ``cutout``: one to three black squares of 16-56
-    px (a vehicle over half under one is ignored, neither vehicle nor background); ``noise``:
+    video's purple or a camera's white balance); ``cutout``: two to ten black squares of 8-16
+    px (a vehicle over half under them is ignored, neither vehicle nor background); ``noise``:
     salt-and-pepper specks on 0.3-2% of the pixels of the crop shrunk by 0.6-0.9 and enlarged back
     (the specks of a 416 px export, resampled up by ``--gsd``)."""
 
@@ -291,12 +291,13 @@ def _hue_look(rng, img):
 
 
 def _cutout_look(rng, img, lab):
-    """One to three black squares of 16-56 px; a vehicle over half under them is ignored (visible 0.3)."""
+    """Two to ten black squares of 8-16 px (a car is 22 x 9: as the export's squares look once resampled); a vehicle
+    over half under them is ignored (visible 0.3)."""
     h, w = img.shape[:2]
     out = img.copy()
     mask = np.zeros((h, w), bool)
-    for _ in range(int(rng.integers(1, 4))):
-        s = int(rng.integers(16, 57))
+    for _ in range(int(rng.integers(2, 11))):
+        s = int(rng.integers(8, 17))
         x, y = int(rng.integers(0, w - s + 1)), int(rng.integers(0, h - s + 1))
         mask[y:y + s, x:x + s] = True
     out[mask] = 0
@@ -702,7 +703,7 @@ def main(argv=None) -> int:
                     "detection of the --init ONNX model in the still (hard negatives mined once at the start)")
     for name, what in (("noise", "salt-and-pepper specks (0.3-2%% of the pixels at 0.6-0.9 the size)"),
                        ("rotate", "turned by up to 10 degrees, corners black or grey, boxes redrawn round the turned boxes"),
-                       ("cutout", "one to three black squares"),
+                       ("cutout", "two to ten black squares of 8-16 px"),
                        ("exposure", "brightness and contrast shifted by up to 25%%"),
                        ("hue", "a colour cast (channel gains 0.85-1.15)")):
         ap.add_argument(f"--nadir-{name}", type=float, default=0.0, help=f"fraction of the nadir crops given {what}, "
