@@ -215,7 +215,7 @@ class NadirLooks:
     degrees about the crop's centre, the corners black or grey (a rotation of the whole frame),
     each box redrawn as the axis-aligned box round its turned box (as Roboflow redraws them: a car
     turned 7 degrees gets a box about 30% wider); ``exposure``: brightness shifted and contrast
-    scaled by up to 25% each; ``hue``: a colour cast (one channel's gain up to +-15%, as a
+    scaled by up to 25% each; ``hue``: a colour cast (each channel's gain 0.85-1.15, as a
     video's purple or a camera's white balance); ``cutout``: two to ten black squares of 8-16
     px (a vehicle over half under them is ignored, neither vehicle nor background); ``noise``:
     salt-and-pepper specks on 0.3-2% of the pixels of the crop shrunk by 0.6-0.9 and enlarged back
