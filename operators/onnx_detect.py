@@ -212,6 +212,11 @@ def gsd_from_sizes(wh: np.ndarray, car_m: float = CAR_M, min_each: int = 20) -> 
     return gx, gy
 
 
+#: an end-to-end graph keeps its K best cells of a stride-4 heatmap (ours: K 512): a free-size input must have
+#: at least K cells, 16 K pixels, or ONNX Runtime's TopK fails (a 64 x 64 still has 256; ``detect_auto`` starts small)
+CELL_PX = 16
+TOPK = 512  # harpy/detector/train.py's export
+
 class OnnxDetector:
     def __init__(self, cfg: OnnxConfig):
         import onnxruntime as ort
@@ -258,6 +263,9 @@ class OnnxDetector:
             raise _bad_meta(p, "end2end", meta["end2end"], "not true or false", "true or false")
         names = self._names(p, meta)
         self.layout, self.n_classes = self._layout(p, self.sess.get_outputs()[0].shape, meta, names)
+        k = self.sess.get_outputs()[0].shape[1]
+        # ours name K symbolically (it is TopK's k, 512): taken as ours
+        self.min_input_area = CELL_PX * (k if isinstance(k, int) else TOPK) if self.layout == "end2end" else 0
         self.class_map = self._class_map(names)
 
     @staticmethod
@@ -335,6 +343,8 @@ class OnnxDetector:
             r = nw / w if sx == sy else np.array([nw / w, nh / h] * 2)  # one number: the frames of a video
             p = self.cfg.pad_px
             pw, ph = -(-(nw + 2 * p) // self.stride) * self.stride, -(-(nh + 2 * p) // self.stride) * self.stride
+            while pw * ph < self.min_input_area:  # margin right and below until the graph's top-K has its cells
+                pw, ph = (pw + self.stride, ph) if pw <= ph else (pw, ph + self.stride)
             src = img
             while src.shape[1] >= 2 * nw and src.shape[0] >= 2 * nh:  # halve with a Gaussian first: no aliasing
                 src = cv2.pyrDown(src)

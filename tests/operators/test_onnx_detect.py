@@ -341,3 +341,16 @@ def test_the_shipped_models_bits_do_not_depend_on_how_the_session_runs(occlusion
         other = ort.InferenceSession(str(DEFAULT_MODEL), so, providers=["CPUExecutionProvider"])
         for x, a in zip(xs, ours):
             assert other.run(None, {det.input_name: x})[0].tobytes() == a.tobytes(), (threads, spin)
+
+
+def test_a_still_smaller_than_the_graphs_top_k_is_padded_not_a_failure():
+    # our model keeps its 512 best cells at stride 4: a 64 x 64 input has 256, and ONNX Runtime's TopK
+    # failed with an error that blamed the metadata (harpy eval --images --gsd auto's first rounds)
+    from pathlib import Path
+    model = Path(__file__).resolve().parents[2] / "models" / "harpy-vehicles.onnx"
+    det = OnnxConfig(str(model)).build()
+    img = np.full((40, 60, 3), 128, np.uint8)
+    assert det._letterbox(img)[0].shape[2:] == (96, 96)  # 512 cells of 4 x 4 px at least, in steps of 32
+    boxes = det.detect(img)
+    assert boxes is not None
+    det.detect_auto(np.full((300, 500, 3), 128, np.uint8))  # enlarges from small steps: no failure either
