@@ -32,19 +32,27 @@ DIR_CLASSES = ("right", "top", "left", "bottom")
     "speed_window_s": Limit(0, 60, lo_open=True, unit="s"), "max_window_s": Limit(0, 60, lo_open=True, unit="s"),
     "min_travel_m": Limit(0, 1000, unit="m"), "min_span_s": Limit(0, 60, unit="s"),
     "evict_s": Limit(0, 600, lo_open=True, unit="s"),
+    "speed_pieces": Limit(1, 100, kind="int", what="the speed window's path in this many chords; 1: its chord"),
+    "speed_turn_deg": Limit(0, 180, unit="deg", what="the window's first and last chords this far apart: a turn"),
 })
 @dataclass(frozen=True)
 class Config:
     """``speed_window_s``: nominal width of the centred speed window, s; ``max_window_s``: widest
     window (and twice the latency); ``min_travel_m``: distance the window must cover before it
     stops widening; ``min_span_s``: the shortest span a windowed speed is taken over (else the
-    Kalman velocity); ``evict_s``: how long an unseen track keeps its row."""
+    Kalman velocity); ``evict_s``: how long an unseen track keeps its row; ``speed_pieces``, ``speed_turn_deg``:
+    where the window's first and last of ``speed_pieces`` chords are ``speed_turn_deg`` apart (a
+    turn), the distance over it is the path through those chords (one chord falls short of the
+    arc: 2.7% on a 20 m circle at 28.8 km/h, three 0.3%), else its one chord (a straight road,
+    where the pieces would only add the track's sideways jitter)."""
 
     speed_window_s: float = 1.0
     max_window_s: float = 3.0
     min_travel_m: float = 8.0
     min_span_s: float = 0.3
     evict_s: float = 5.0
+    speed_pieces: int = 3
+    speed_turn_deg: float = 10.0
 
     def build(self, state: "State | None") -> "Logic":
         return Logic(self, state or State())
@@ -150,12 +158,19 @@ class Logic:
 
     def _speed(self, rows: np.ndarray, tc: int, fallback: np.ndarray) -> np.ndarray:
         """Centred windowed speed at tc (km/h) of the tracks in ``rows``, widening for slow vehicles:
-        over the widest window that first covers ``min_travel_m``, from its first and last sample."""
+        over the widest window that first covers ``min_travel_m``: its chord, or on a turn (the first
+        and last of ``speed_pieces`` chords ``speed_turn_deg`` apart) the path through its first
+        sample, the samples nearest each ``speed_pieces``-th of its span and its last (the chord of a
+        turn's arc falls short of it; ``tests/operators/test_junction.py``)."""
         cfg, st = self.cfg, self.st
         n = len(st.col_t)
         order = (st.head + np.arange(n)) % n
         tt = st.col_t[order]  # ascending: columns not written yet hold the smallest time
         has = st.has[rows][:, order]
+        xs, ys = st.x[rows][:, order], st.y[rows][:, order]
+        # per row and column: the last column at or before it where the track was seen (-1: none)
+        last = np.maximum.accumulate(np.where(has, np.arange(n)[None], -1), axis=1)
+        r = np.arange(len(rows))
         best = fallback.copy()
         done = np.zeros(len(rows), bool)
         half = cfg.speed_window_s / 2
@@ -166,9 +181,29 @@ class Logic:
             if b > a:
                 i0 = a + w.argmax(1)
                 i1 = b - 1 - w[:, ::-1].argmax(1)
-                c0, c1 = order[i0], order[i1]
                 span = (tt[i1] - tt[i0]) / 1e9
-                dist = np.hypot(st.x[rows, c1] - st.x[rows, c0], st.y[rows, c1] - st.y[rows, c0])
+                path = np.zeros(len(rows))
+                p = i0
+                first = last_piece = None
+                for j in range(1, cfg.speed_pieces + 1):
+                    if j == cfg.speed_pieces:
+                        q = i1
+                    else:  # the sample nearest the j-th point of the span (or the last one before it)
+                        tau = tt[i0] + (tt[i1] - tt[i0]) * j // cfg.speed_pieces
+                        k = np.clip(np.searchsorted(tt, tau, "left"), 1, n - 1)
+                        k = np.where(tau - tt[k - 1] <= tt[k] - tau, k - 1, k)
+                        q = np.clip(last[r, np.clip(k, i0, i1)], i0, i1)
+                    piece = (xs[r, q] - xs[r, p], ys[r, q] - ys[r, p])
+                    path += np.hypot(*piece)
+                    first = piece if first is None else first
+                    last_piece = piece
+                    p = q
+                chord = np.hypot(xs[r, i1] - xs[r, i0], ys[r, i1] - ys[r, i0])
+                # the path where the window turns (its first and last pieces speed_turn_deg apart), else the chord
+                cross = first[0] * last_piece[1] - first[1] * last_piece[0]
+                dot = first[0] * last_piece[0] + first[1] * last_piece[1]
+                turned = np.degrees(np.abs(np.arctan2(cross, dot))) >= cfg.speed_turn_deg
+                dist = np.where(turned, path, chord)
                 upd = ~done & w.any(1) & (i1 > i0) & (span >= cfg.min_span_s)
                 best[upd] = dist[upd] / span[upd] * 3.6
                 done |= upd & (dist >= cfg.min_travel_m)
