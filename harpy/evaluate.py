@@ -413,7 +413,9 @@ def junction_metrics(run_dir: Path, rec: dict, all_truth: dict[int, TruthFrame],
         for arm, ev, t in zip(mv["arm"].to_list(), mv["event"].to_list(), mv["t_ns"].to_list()):
             if lo <= t < hi and arm in arm_map:
                 (e_in if ev == "in" else e_out)[arm_map[arm] - 1] += 1
-        first = mv.sort("t_ns").group_by("track_id", maintain_order=True).first()
+        # a vehicle's movement once (linked tracks: operators/junction.py's vehicle_id; an older run: per track)
+        vid = "vehicle_id" if "vehicle_id" in mv.columns else "track_id"
+        first = mv.sort("t_ns").group_by(vid, maintain_order=True).first()
         for t, f, o in zip(first["t_ns"].to_list(), first["from_arm"].to_list(), first["to_arm"].to_list()):
             if lo <= t < hi:
                 E[arm_map.get(f, 0), arm_map.get(o, 0)] += 1

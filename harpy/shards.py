@@ -353,10 +353,10 @@ def join(stage: Path, dirs: list[Path], results: list[dict], cfg, log: Path) -> 
 
     def mapped(df, k: int):
         cols = []
-        if "track_id" in df.columns and ids[k]:
-            m = ids[k]
-            cols.append(pl.col("track_id").replace_strict(list(m), list(m.values()), return_dtype=df["track_id"].dtype,
-                                                          default=None))
+        for col in ("track_id", "vehicle_id"):  # a junction's movements: a vehicle is its first track
+            if col in df.columns and ids[k]:
+                m = ids[k]
+                cols.append(pl.col(col).replace_strict(list(m), list(m.values()), return_dtype=df[col].dtype, default=None))
         if "frame" in df.columns:
             cols.append(pl.col("frame") + offsets[k])
         df = df.with_columns(cols) if cols else df

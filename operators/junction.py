@@ -41,7 +41,13 @@ per arm, the vehicles entering and leaving, and which arm each one left by:
   counts, at every gate it crossed (a vehicle left out near one gate, where its road's
   carriageway was not learned yet, still crossed it); a track never in them counts nowhere. A vehicle's entry arm is
   that of its first entry, its exit arm that of its last exit after it (0: not seen).
-* **Outputs**: table ``movements`` (a row per gate crossing: ``track_id``, ``t_ns`` (the sample
+* **Lost in the box**: a track that ended having entered and not left (the detector lost a
+  turning vehicle in the box) is continued by a track born inside the gates at most ``link_s``
+  after it was last measured and ``link_m`` from there, that drove ``link_drove_m`` (or left by
+  an arm) and continues no other (:meth:`Logic._successor`): one vehicle, its crossings those of
+  both tracks (each up to its last measurement), counted once in the turns.
+* **Outputs**: table ``movements`` (a row per gate crossing: ``track_id`` (the track that crossed),
+  ``vehicle_id`` (the vehicle's first track: the tracks linked above share it), ``t_ns`` (the sample
   beyond the hysteresis), ``arm``, ``bearing_deg``, ``event`` in/out, ``speed_kmh`` (the
   tracker's ground speed), ``x_m``, ``y_m``, and the vehicle's ``from_arm`` and ``to_arm``),
   written when the vehicle's track ends (unseen ``evict_s``); table ``turns`` (per window of
@@ -89,6 +95,10 @@ IN, OUT = 1, -1  # a crossing's event: entered by the arm, left by it
     "origin_ns": Limit(-2 ** 63, 2 ** 63 - 1, kind="int", optional=True),
     "end_ns": Limit(-2 ** 63, 2 ** 63 - 1, kind="int", optional=True),
     "evict_s": Limit(0, 600, lo_open=True, unit="s"),
+    "link_s": Limit(0, 60, unit="s", what="a track born inside the gates continues one that entered and was lost "
+                    "this long before; 0: never"),
+    "link_m": Limit(0, 200, unit="m", what="how far from where the lost track was last measured"),
+    "link_drove_m": Limit(0, 200, unit="m", what="how far the continuing track drove from where it was born (or it left)"),
 }, relations=(
     (lambda c: c.max_learn_s >= c.learn_s, lambda c: f"max_learn_s = {c.max_learn_s!r}: under learn_s {c.learn_s!r}; "
      "give max_learn_s >= learn_s"),
@@ -122,6 +132,9 @@ class Config:
     origin_ns: int | None = None  # the first window's start, log time (a --start); none: the first frame
     end_ns: int | None = None     # crossings from here on (an --end) are not in record()'s totals
     evict_s: float = 5.0
+    link_s: float = 3.0
+    link_m: float = 12.0
+    link_drove_m: float = 5.0
 
     def build(self, state: "State | None") -> "Logic":
         return Logic(self, state or State())
@@ -139,7 +152,7 @@ def _min_gap(bearings) -> float:
 class State:
     t_first: int | None = None
     t_last: int | None = None
-    held: list = field(default_factory=list)      # while learning, per frame: [t_ns, ids, x, y, speed_kmh, kept]
+    held: list = field(default_factory=list)      # while learning, per frame: [t_ns, ids, x, y, speed_kmh, kept, measured, vx, vy]
     next_check_ns: int = 0                        # while learning: when the held tracks are next looked at (each 1 s)
     decided: bool = False
     why: str = ""                                 # why there is no junction (decided, no arms)
@@ -147,7 +160,10 @@ class State:
     centre_source: str = ""                       # "learned" or "config"
     arms: list = field(default_factory=list)      # per arm: [bearing_deg, lateral offset of the gate's centre m, half m]
     side: dict = field(default_factory=dict)      # track id -> its side of each arm's gate (+1 beyond, -1 inside, 0)
-    open: dict = field(default_factory=dict)      # track id -> [last_seen_ns, [[t_ns, arm, event, speed, x, y]], in the statistics once 0/1]
+    # track id -> [last_seen_ns, crossings [[t_ns, arm, event, speed, x, y, track id]], in the statistics once 0/1,
+    #              last measured ns, x, y there, first seen ns, x, y there and inside the gates 0/1, continues a track 0/1,
+    #              velocity vx, vy when last measured]
+    open: dict = field(default_factory=dict)
     counts: dict = field(default_factory=dict)    # window -> {(from_arm, to_arm): vehicles}
     next_window: int = 0                          # the first window not yet written
     crossed: list = field(default_factory=list)   # per arm: [entries, exits] over the run
@@ -174,7 +190,8 @@ class Logic:
         st.t_last = t
         kept = np.ones(len(tr), bool) if tr.road is None else tr.road == 0
         speed = tr.speed_kmh if tr.speed_kmh is not None else np.hypot(tr.vx_mps, tr.vy_mps) * 3.6
-        frame = [t, tr.id.copy(), tr.x_m.copy(), tr.y_m.copy(), np.asarray(speed, float).copy(), kept]
+        frame = [t, tr.id.copy(), tr.x_m.copy(), tr.y_m.copy(), np.asarray(speed, float).copy(), kept, tr.measured.copy(),
+                 tr.vx_mps.copy(), tr.vy_mps.copy()]
         if not st.decided:
             st.held.append(frame)
             if cfg.approaches_deg is None and not self._ready(t):
@@ -306,8 +323,9 @@ class Logic:
         return bearings, laterals
 
     # -- counting ------------------------------------------------------------------------------
-    def _count(self, t: int, ids, x, y, speed, kept) -> list:
-        """One frame's gate crossings into the open vehicles; the vehicles gone ``evict_s`` finished."""
+    def _count(self, t: int, ids, x, y, speed, kept, measured, vx, vy) -> list:
+        """One frame's gate crossings into the open vehicles, a track born inside linked to the one it
+        continues (:meth:`_link`); the vehicles gone ``evict_s`` finished."""
         cfg, st = self.cfg, self.st
         n, na = len(ids), len(st.arms)
         if n:
@@ -322,23 +340,60 @@ class Logic:
                 prev = st.side.get(vid) or [0] * na
                 new = [int(now[i, k]) if now[i, k] else prev[k] for k in range(na)]
                 new = [v if strip[i, k] else 0 for k, v in enumerate(new)]
-                o = st.open.setdefault(vid, [t, [], 0])
+                if vid not in st.open:
+                    inside = int(bool(1 not in new and math.hypot(rx[i], ry[i]) <= cfg.gate_m))
+                    st.open[vid] = [t, [], 0, t, float(x[i]), float(y[i]), t, float(x[i]), float(y[i]), inside, 0,
+                                    float(vx[i]), float(vy[i])]
+                o = st.open[vid]
                 o[0] = t
                 o[2] = max(o[2], int(bool(kept[i])))
+                if measured[i]:
+                    o[3], o[4], o[5], o[11], o[12] = t, float(x[i]), float(y[i]), float(vx[i]), float(vy[i])
                 for k in range(na):
                     if prev[k] and new[k] and prev[k] != new[k]:
-                        o[1].append([t, k + 1, IN if new[k] < 0 else OUT, float(speed[i]), float(x[i]), float(y[i])])
+                        o[1].append([t, k + 1, IN if new[k] < 0 else OUT, float(speed[i]), float(x[i]), float(y[i]), vid])
                 st.side[vid] = new
         out: list = []
         for vid in sorted(v for v, o in st.open.items() if t - o[0] > cfg.evict_s * 1e9):
             out += self._finish(vid)
         return out
 
+    def _successor(self, vid: int) -> int | None:
+        """The track that continues the vehicle of track ``vid``, which ended having entered and not
+        left: one born inside the gates at most ``link_s`` after ``vid`` was last measured and
+        ``link_m`` from where its last velocity would have taken it by then, still open, continuing no other, not itself entered, and that drove
+        ``link_drove_m`` from where it was born or left by an arm (not a thing standing on the
+        crossing); the nearest. A turning vehicle the detector lost in the box, found again as a
+        new track."""
+        cfg, st = self.cfg, self.st
+        p = st.open[vid]
+        best = None
+        for sid, o in st.open.items():
+            if sid == vid or not o[9] or o[10] or not p[3] < o[6] <= p[3] + cfg.link_s * 1e9:
+                continue
+            dt = (o[6] - p[3]) / 1e9  # from where its velocity would have taken it by then
+            d = math.hypot(o[7] - p[4] - p[11] * dt, o[8] - p[5] - p[12] * dt)
+            drove = math.hypot(o[4] - o[7], o[5] - o[8]) >= cfg.link_drove_m or any(c[2] == OUT for c in o[1])
+            if d <= cfg.link_m and drove and (best is None or (d, sid) < best) and not any(c[2] == IN for c in _net(o[1])):
+                best = (d, sid)
+        return None if best is None else best[1]
+
     def _finish(self, vid: int) -> list:
         """A vehicle whose track ended: its crossings as rows, its turn counted."""
         st, cfg = self.st, self.cfg
-        _, crossings, kept = st.open.pop(vid)
+        o = st.open[vid]
+        if cfg.link_s and o[1] and _dangling(o[1]):
+            sid = self._successor(vid)
+            if sid is not None:  # its crossings go on with the track that continues it
+                so = st.open[sid]
+                so[1] = [c for c in o[1] if c[0] <= o[3]] + so[1]
+                so[2], so[10] = max(so[2], o[2]), 1
+                st.open.pop(vid)
+                st.side.pop(vid, None)
+                return []
+        _, crossings, kept = st.open.pop(vid)[:3]
         st.side.pop(vid, None)
+        first_track = crossings[0][6] if crossings else vid  # the vehicle: its first track
         crossings = _net(crossings)
         if not crossings or not kept:  # a track never in the statistics is no vehicle, wherever it went
             return []
@@ -357,7 +412,8 @@ class Logic:
             st.vehicles += 1
         n = len(crossings)
         arm = np.array([c[1] for c in crossings], np.int16)
-        cols = {"track_id": np.full(n, vid, np.int64), "t_ns": np.array([c[0] for c in crossings], np.int64), "arm": arm,
+        cols = {"track_id": np.array([c[6] for c in crossings], np.int64), "vehicle_id": np.full(n, first_track, np.int64),
+                "t_ns": np.array([c[0] for c in crossings], np.int64), "arm": arm,
                 "bearing_deg": np.array([st.arms[a - 1][0] for a in arm.tolist()], float),
                 "event": np.array(["in" if c[2] == IN else "out" for c in crossings], dtype=str),
                 "speed_kmh": np.array([c[3] for c in crossings], float),
@@ -447,6 +503,13 @@ def _net(crossings: list) -> list:
         net[c[1]] = net.get(c[1], 0) + (1 if c[2] == IN else -1)
         last[c[1]] = c
     return sorted((last[a] for a in last if net[a]), key=lambda c: c[0])
+
+
+def _dangling(crossings: list) -> bool:
+    """Did the vehicle of these crossings enter and not leave after (netted: :func:`_net`)?"""
+    net = _net(crossings)
+    first_in = next((k for k, c in enumerate(net) if c[2] == IN), None)
+    return first_in is not None and not any(c[2] == OUT for c in net[first_in:])
 
 
 def _paths(held: list, cfg: Config) -> tuple[np.ndarray, np.ndarray]:

@@ -59,10 +59,10 @@ def roundabout_path(b_in, b_out, c=CENTRE, radius=20.0):
             c + R_M * uo - LANE_M * no]
 
 
-def junction_traffic(bearings, volumes, path, seconds=150.0, fps=10, speed=10.0):
+def junction_traffic(bearings, volumes, path, seconds=150.0, fps=10, speed=10.0, arm_offset_s=0.3):
     """Frames of vehicles (Tracks, all in the statistics) between the arms at ``bearings``:
     ``volumes[i][j]`` vehicles from arm i to arm j, each origin arm's vehicles 2.5 s apart (its
-    destinations in turn), from t = 0; returns the frames and the true (from, to) of each id."""
+    destinations in turn), from t = 0, arm i's ``arm_offset_s`` i later; returns the frames and the true (from, to) of each id."""
     per_t: dict[int, list] = {}
     truth = {}
     for i in range(len(bearings)):
@@ -72,7 +72,7 @@ def junction_traffic(bearings, volumes, path, seconds=150.0, fps=10, speed=10.0)
         for n, j in enumerate(order):
             vid = 100 * (i + 1) + n
             truth[vid] = (i + 1, j + 1)
-            ts, x, y, vx, vy = _polyline(path(bearings[i], bearings[j]), speed, 2.5 * n + 0.3 * i, fps)
+            ts, x, y, vx, vy = _polyline(path(bearings[i], bearings[j]), speed, 2.5 * n + arm_offset_s * i, fps)
             for k, t in enumerate(ts):
                 per_t.setdefault(int(round(t * fps)), []).append((vid, x[k], y[k], vx[k], vy[k]))
     frames = []
@@ -328,6 +328,91 @@ def test_the_road_step_learns_a_junction_s_roads_and_leaves_none_of_its_traffic_
     assert "roads" not in rl.record() and sum(int((t.road != 0).sum()) for t in trs) > 50
 
 
+def lost_in_the_box(frames, gap_s=0.6, junk=False, coast=False, fps=10):
+    """Every vehicle's track lost ``gap_s`` where it passes nearest the centre, found again as a new
+    track (id + 50,000); ``coast``: the lost track coasts on (not measured) along its last velocity
+    for the gap; ``junk``: a track standing 1 m from where each was lost, born 0.2 s after and
+    measured till the end of the gap + 5 s (a stop line's stripes)."""
+    near: dict[int, tuple] = {}
+    for k, f in enumerate(frames):
+        d = np.hypot(f.x_m - CENTRE[0], f.y_m - CENTRE[1])
+        for vid, dd in zip(f.id.tolist(), d.tolist()):
+            if vid not in near or dd < near[vid][0]:
+                near[vid] = (dd, k)
+    lo = {vid: k - int(gap_s * fps / 2) for vid, (_, k) in near.items()}
+    hi = {vid: k + int(gap_s * fps / 2) for vid, (_, k) in near.items()}
+    last: dict[int, tuple] = {}
+    extra: dict[int, list] = {}
+    out = []
+    for k, f in enumerate(frames):
+        rows = []
+        for i, vid in enumerate(f.id.tolist()):
+            row = [vid, f.x_m[i], f.y_m[i], f.vx_mps[i], f.vy_mps[i], True]
+            if k < lo[vid]:
+                last[vid] = (k, *row[1:5])
+            elif k < hi[vid]:
+                if k == lo[vid] and junk:
+                    for j in range(k + 2, hi[vid] + 50):
+                        extra.setdefault(j, []).append([vid + 90_000, last[vid][1] + 1.0, last[vid][2], 0.0, 0.0, True])
+                if not coast:
+                    continue
+                k0, x0, y0, vx, vy = last[vid]
+                row = [vid, x0 + vx * (k - k0) / fps, y0 + vy * (k - k0) / fps, vx, vy, False]
+            else:
+                row[0] = vid + 50_000
+            rows.append(row)
+        rows = sorted(rows + extra.get(k, []))
+        tr = frame(k / fps, *[[r[j] for r in rows] for j in range(5)], measured=[r[5] for r in rows])
+        out.append(Tracks(**{**tr.__dict__, "road": np.zeros(len(rows), np.int8)}))
+    return out
+
+
+@pytest.mark.parametrize("coast,junk", [(False, False), (True, False), (False, True)],
+                         ids=["gone", "coasting", "junk-beside"])
+def test_a_vehicle_lost_in_the_box_is_one_vehicle(coast, junk):
+    # the detector loses turning vehicles in the box: the track that entered ends, a new one born
+    # inside leaves; linked, each vehicle counts once with its arms (unlinked: every one half a
+    # movement, in and nowhere, nowhere and out). A thing standing on the crossing beside where a
+    # vehicle was lost (born after, nearer than its new track) continues none
+    # (a T junction, every movement at once; on the skewed crossroads' twelve movements at once,
+    # a vehicle in the box every 0.6 s with no signal to part them, 16 of 67 link to another's track)
+    frames, truth = junction_traffic(T_JUNCTION, VOLUMES_T, intersection_path)
+    frames = lost_in_the_box(frames, coast=coast, junk=junk)
+    cfg = Config(mode="on", approaches_deg=tuple(T_JUNCTION), centre_m=CENTRE)
+    _, out = run(cfg, frames)
+    assert turn_matrix(out, 3)[1:, 1:].tolist() == VOLUMES_T
+    assert turn_matrix(out, 3).sum() == len(truth)  # each vehicle once, no half movements
+    mv = table(out, "movements")
+    for vid, (frm, to) in truth.items():
+        rows = mv["vehicle_id"] == vid
+        assert sorted(set(mv["track_id"][rows].tolist())) == [vid, vid + 50_000]
+        assert set(mv["from_arm"][rows].tolist()) == {frm} and set(mv["to_arm"][rows].tolist()) == {to}
+    # link_s = 0: no links, the old halves
+    _, out = run(Config(mode="on", approaches_deg=tuple(T_JUNCTION), centre_m=CENTRE, link_s=0.0), frames)
+    m = turn_matrix(out, 3)
+    assert m[1:, 1:].sum() == 0 and m[1:, 0].sum() == m[0, 1:].sum() == len(truth)
+
+
+def test_a_track_found_again_is_not_continued():
+    # a vehicle whose track misses a second and is measured again is not lost: a track born beside
+    # it meanwhile (a fragment of it) does not take its crossings
+    frames, truth = junction_traffic(INTERSECTION, VOLUMES4, intersection_path)
+    cfg = Config(mode="on", approaches_deg=tuple(INTERSECTION), centre_m=CENTRE)
+    base = turn_matrix(run(cfg, frames)[1], 4)
+    assert base[1:, 1:].tolist() == VOLUMES4
+    out = []
+    for k, f in enumerate(frames):
+        d = np.hypot(f.x_m - CENTRE[0], f.y_m - CENTRE[1])
+        meas = ~((d < 6.0) & (k % 20 < 10))  # unmeasured for a second near the centre, now and then
+        ids, xs, ys = f.id.tolist(), f.x_m.tolist(), f.y_m.tolist()
+        frag = [(vid + 70_000, x + 2.0, y) for vid, x, y, dd in zip(ids, xs, ys, d) if dd < 6.0 and k % 20 >= 10]
+        rows = sorted([(v, x, y, True) for v, x, y in frag] + [(v, x, y, bool(m)) for v, x, y, m in zip(ids, xs, ys, meas)])
+        tr = frame(k / 10, [r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows], 0.0, 0.0,
+                   measured=[r[3] for r in rows])
+        out.append(Tracks(**{**tr.__dict__, "road": np.zeros(len(rows), np.int8)}))
+    assert turn_matrix(run(cfg, out)[1], 4).tolist() == base.tolist()
+
+
 def test_a_run_resumed_from_a_snapshot_gives_the_same_output():
     frames, _ = junction_traffic(ROUNDABOUT, VOLUMES3, roundabout_path)
     cfg = Config(window_s=60.0)
@@ -343,10 +428,10 @@ def test_a_run_resumed_from_a_snapshot_gives_the_same_output():
             assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a), name
 
 
-def circle_speeds(radius_m=20.0, speed_mps=8.0):
+def circle_speeds(radius_m=20.0, speed_mps=8.0, **speed_cfg):
     """The tracker and gsd_speed on a vehicle going round a circle at constant speed, 30 fps: the
     speeds once the track is confirmed and its window full, and the Kalman velocities' magnitudes."""
-    kl, gl = kalman.Config().build(None), gsd_speed.Config().build(None)
+    kl, gl = kalman.Config().build(None), gsd_speed.Config(**speed_cfg).build(None)
     speeds, kv = [], []
     for k in range(300):
         t = k / 30
@@ -359,19 +444,26 @@ def circle_speeds(radius_m=20.0, speed_mps=8.0):
     return np.array(speeds[90:]) / (speed_mps * 3.6), np.array(kv[90:]) / speed_mps
 
 
-@pytest.mark.parametrize("radius,speed,short", [(20.0, 8.0, 0.023), (20.0, 4.0, 0.014), (50.0, 8.0, 0.004)])
-def test_speed_on_a_circle_is_the_vehicles_speed(radius, speed, short):
-    # the speed window's chord is short of the arc (20 m at 28.8 km/h: widened to 2 s, 16 m of arc)
+@pytest.mark.parametrize("radius,speed", [(20.0, 8.0), (20.0, 4.0), (50.0, 8.0), (10.0, 4.0)])
+def test_speed_on_a_circle_is_the_vehicles_speed(radius, speed):
+    # the speed is the path through three chords of the window, not its one chord, which on a 20 m
+    # circle at 28.8 km/h (the window widened to 2 s, 16 m of arc) was 2.3% short; what is left is
+    # the filtered track's circle, a little wider than the vehicle's
     ratio, kalman_ratio = circle_speeds(radius, speed)
     assert np.abs(kalman_ratio - 1).max() < 1e-4  # the filter's velocity is right on the circle
-    assert ratio.mean() == pytest.approx(1 - short, abs=0.001) and np.ptp(ratio) < 0.002
+    assert np.abs(ratio - 1).max() < 0.005 and np.ptp(ratio) < 0.002
 
 
-@pytest.mark.xfail(strict=True, reason="gsd_speed's speed is the window's chord: 2.3% short on a 20 m circle "
-                   "at 28.8 km/h (an arc correction made a straight road's re-acquired tracks up to 7% fast)")
-def test_speed_on_a_circle_is_within_half_a_percent():
-    ratio, _ = circle_speeds()
-    assert np.abs(ratio - 1).max() < 0.005
+def test_speed_on_a_tight_right_turn_is_within_one_percent():
+    # the crossroads' right turn: radius 6.65 m at 13 km/h, a 3 s window over 90 degrees of arc
+    # (its chord 10% short of the arc)
+    ratio, _ = circle_speeds(6.65, 3.6)
+    assert np.abs(ratio - 1).max() < 0.01
+
+
+def test_one_chord_is_the_old_speed_and_short_on_a_circle():
+    ratio, _ = circle_speeds(speed_pieces=1)
+    assert ratio.mean() == pytest.approx(1 - 0.023, abs=0.001)
 
 
 @pytest.mark.parametrize("field,value", [("mode", "sometimes"), ("gate_m", 0.0), ("min_arm_sep_deg", 1.0),
@@ -419,7 +511,7 @@ def test_harpy_run_writes_movements_and_turns_at_given_arms(occlusion_short, tmp
     mv = pl.read_parquet(tmp_path / "o" / "movements.parquet")
     turns = pl.read_parquet(tmp_path / "o" / "turns.parquet")
     # (every *_ns time also as seconds from the first frame and UTC: harpy/times.py)
-    assert mv.columns == ["track_id", "t_ns", "t_s", "t_utc", "arm", "bearing_deg", "event", "speed_kmh", "x_m", "y_m",
+    assert mv.columns == ["track_id", "vehicle_id", "t_ns", "t_s", "t_utc", "arm", "bearing_deg", "event", "speed_kmh", "x_m", "y_m",
                           "from_arm", "to_arm"]
     assert turns.columns == ["t0_ns", "t0_s", "t0_utc", "t1_ns", "t1_s", "t1_utc", "from_arm", "to_arm", "count"]
     lo, hi = rec["range_ns"]
