@@ -171,6 +171,18 @@ def footprint_overlap(a: np.ndarray, b: np.ndarray, u: np.ndarray, aspect: float
     return np.maximum(oa, 0.0) * np.maximum(oc, 0.0), La * wa, Lb * wb
 
 
+def _solve_first(ii: np.ndarray, jj: np.ndarray, cost: np.ndarray, first: np.ndarray, n: int, k: int) -> np.ndarray:
+    """:func:`_solve_sparse` in two rounds: the rows ``first`` (N,) bool over the allowed pairs, then the
+    other rows over the columns the first left; matches by row."""
+    f = first[ii]
+    m1 = _solve_sparse(ii[f], jj[f], cost[f], n, k)
+    taken = np.zeros(k, bool)
+    taken[m1[:, 1]] = True
+    g = ~f & ~taken[jj]
+    m = np.concatenate([m1, _solve_sparse(ii[g], jj[g], cost[g], n, k)])
+    return m[np.argsort(m[:, 0], kind="stable")]
+
+
 def associate_iou(tracks_xyxy: np.ndarray, dets_xyxy: np.ndarray, min_iou: float, first: np.ndarray | None = None,
                   rescore=None):
     """Stage 1. Returns (matches (K, 2) [track, det] by track, unmatched dets, unmatched tracks).
@@ -190,26 +202,10 @@ def associate_iou(tracks_xyxy: np.ndarray, dets_xyxy: np.ndarray, min_iou: float
         iou = rescore(ii, jj, iou)
         ok = iou >= min_iou
         ii, jj, cost = ii[ok], jj[ok], 1.0 - iou[ok]
-        if first is None:
-            m = _solve_sparse(ii, jj, cost, n, k)
-        else:
-            f = first[ii]
-            m1 = _solve_sparse(ii[f], jj[f], cost[f], n, k)
-            taken = np.zeros(k, bool)
-            taken[m1[:, 1]] = True
-            g = ~f & ~taken[jj]
-            m = np.concatenate([m1, _solve_sparse(ii[g], jj[g], cost[g], n, k)])
-            m = m[np.argsort(m[:, 0], kind="stable")]
+        m = _solve_sparse(ii, jj, cost, n, k) if first is None else _solve_first(ii, jj, cost, first, n, k)
     elif first is not None and min_iou > 0:
         ii, jj, iou = candidate_pairs(tracks_xyxy, dets_xyxy, min_iou)
-        cost = 1.0 - iou
-        f = first[ii]
-        m1 = _solve_sparse(ii[f], jj[f], cost[f], n, k)
-        taken = np.zeros(k, bool)
-        taken[m1[:, 1]] = True
-        g = ~f & ~taken[jj]
-        m = np.concatenate([m1, _solve_sparse(ii[g], jj[g], cost[g], n, k)])
-        m = m[np.argsort(m[:, 0], kind="stable")]
+        m = _solve_first(ii, jj, 1.0 - iou, first, n, k)
     elif first is not None:
         a, b = np.nonzero(first)[0], np.nonzero(~first)[0]
         ma, uda, _ = associate_iou(tracks_xyxy[a], dets_xyxy, min_iou)

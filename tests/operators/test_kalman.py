@@ -163,20 +163,25 @@ def test_config_values_out_of_range_are_one_line_naming_the_key(field, value):
     assert "\n" not in str(e.value)
 
 
-def test_a_car_beside_a_truck_on_a_diagonal_road_is_its_own_vehicle():
-    # a road at 35 degrees: a truck's axis-aligned box (11.3 x 8.9 m) holds most of the box of a car
-    # driving beside it in the next lane (3.6 m to its left); the car is not a part of the truck
+def _truck_and_car(missed=()):
+    """40 frames of a road at 35 degrees: a truck at 15 m/s (an axis-aligned box of 11.3 x 8.9 m; its
+    detection missing in the frames ``missed``), and from frame 15 a car beside it, 3.6 m to its left."""
     a = np.radians(35.0)
     along, left = np.array([np.cos(a), np.sin(a)]), np.array([-np.sin(a), np.cos(a)])
     frames = []
     for k in range(40):
         truck = -20 * along + 15.0 * k * 0.1 * along
-        d = dets_at(k * 0.1, [truck], size_m=(11.3, 8.9), index=k)
+        d = dets_at(k * 0.1, [] if k in missed else [truck], size_m=(11.3, 8.9), index=k)
         if k >= 15:  # the car comes out from under a tree beside the truck
-            car = dets_at(k * 0.1, [truck + 3.6 * left], size_m=(4.7, 4.1), index=k)
-            d = type(d)(ctx=d.ctx, xyxy=np.concatenate([d.xyxy, car.xyxy]), xyxy_ref=np.concatenate([d.xyxy_ref, car.xyxy_ref]),
-                        score=np.ones(2), cls=np.zeros(2))
+            d = _merged(d, dets_at(k * 0.1, [truck + 3.6 * left], size_m=(4.7, 4.1), index=k))
         frames.append(d)
+    return frames
+
+
+def test_a_car_beside_a_truck_on_a_diagonal_road_is_its_own_vehicle():
+    # a road at 35 degrees: a truck's axis-aligned box (11.3 x 8.9 m) holds most of the box of a car
+    # driving beside it in the next lane (3.6 m to its left); the car is not a part of the truck
+    frames = _truck_and_car()
     tr = drive(Config(), frames)
     assert len(tr[-1]) == 2 and len({int(i) for t in tr for i in t.id}) == 2
     assert tr[-1].xyxy[0, 2] - tr[-1].xyxy[0, 0] < 1.05 * 113  # the truck's box, not the union with the car
@@ -278,16 +283,7 @@ def test_a_held_track_missed_for_a_frame_does_not_take_the_box_of_the_vehicle_be
     # start; a car comes out from under a tree in the next lane (3.6 m to its left) at frame 15, and the
     # truck's detection is missed at frame 16. Their axis-aligned boxes overlap (IoU 0.3), so the held
     # truck track took the car's box first and the car's new track died; their footprints do not
-    a = np.radians(35.0)
-    along, left = np.array([np.cos(a), np.sin(a)]), np.array([-np.sin(a), np.cos(a)])
-    frames = []
-    for k in range(40):
-        truck = -20 * along + 15.0 * k * 0.1 * along
-        d = dets_at(k * 0.1, [] if k == 16 else [truck], size_m=(11.3, 8.9), index=k)
-        if k >= 15:
-            car = dets_at(k * 0.1, [truck + 3.6 * left], size_m=(4.7, 4.1), index=k)
-            d = _merged(d, car)
-        frames.append(d)
+    frames = _truck_and_car(missed=(16,))
     tr = drive(Config(), frames)
     assert len(tr[-1]) == 2 and len({int(i) for t in tr for i in t.id}) == 2
     assert not tr[16].measured[0] and len(tr[17]) == 2  # the truck coasts; the car is confirmed on its third box
