@@ -21,6 +21,13 @@ Call once per frame, even with no detections (STYLE.md, after SORT). Per frame:
    along its velocity, the gate growing by ``reid_spread`` of the distance it went. A new track
    where one stood is confirmed once ``reid_hold_s`` old, when its velocity is known.
 
+**The road frame.** Detections that carry road-frame boxes (``Detections.xyxy_road``: the detector
+found them in the frame turned to the road, :mod:`operators.stabilise`) are tracked in that frame
+(``ctx.turned()``): every overlap test sees the tight boxes of vehicles along its axes, and the
+filters' ground frame turns with it (x along the road). The tracks are given back in the run's
+ground frame (positions and velocities turned back by ``ctx.ground_turn()``; frame boxes round the
+road-frame boxes). The turn is fixed for the run, so the state never mixes the two frames.
+
 Track ids come from the state's ``next_id``, never from a global counter. The state is plain
 arrays; eviction is the dropping rule above, so memory follows the vehicles in view.
 """
@@ -464,6 +471,9 @@ class Logic:
             raise BadInput(f"kalman: frame {ctx.index} at {fmt_time(ctx.t_ns)}: the frame has no registration (A_ref "
                            f"{'missing' if ctx.A_ref is None else 'given'}, gsd_ref_m {ctx.gsd_ref_m}); the tracker needs "
                            "both (run stabilise first, or use harpy.track.Tracker)")
+        Q = None
+        if det.xyxy_road is not None and ctx.turn_deg:  # the road frame: the state's ground frame is turned with it
+            Q, ctx = ctx.ground_turn(), ctx.turned()
         t = ctx.t_ns
         if st.t_ns is not None and t < st.t_ns:
             raise BadInput(f"kalman: frame {ctx.index} at {fmt_time(t)} is earlier than the last one ({fmt_time(st.t_ns)}); "
@@ -475,7 +485,7 @@ class Logic:
         # predicted boxes in reference pixels
         ref_c = ctx.ground_to_ref(st.X[:, :2]) if len(st.id) else np.zeros((0, 2))
         pred_box = np.concatenate([ref_c - st.wh / 2, ref_c + st.wh / 2], 1) if len(st.id) else np.zeros((0, 4))
-        dref = det.xyxy_ref
+        dref = det.xyxy_ref if Q is None else det.xyxy_road
         dc_ref = 0.5 * (dref[:, :2] + dref[:, 2:])
         dz = ctx.ref_to_ground(dc_ref) if len(dref) else np.zeros((0, 2))
         low = det.score < cfg.high_score
@@ -586,6 +596,9 @@ class Logic:
         c_fr = c @ Mi[:, :2].T + Mi[:, 2]
         h_fr = half @ np.abs(Mi[:, :2]).T
         xyxy = np.concatenate([c_fr - h_fr, c_fr + h_fr], 1)
-        tr = Tracks(ctx=ctx, id=st.id[out], x_m=st.X[out, 0], y_m=st.X[out, 1], vx_mps=st.X[out, 2],
-                    vy_mps=st.X[out, 3], xyxy=xyxy, measured=measured[out], cls=cls[out])
+        xy, v = st.X[out, :2], st.X[out, 2:]
+        if Q is not None:  # back to the run's ground frame
+            xy, v = xy @ Q, v @ Q
+        tr = Tracks(ctx=det.ctx, id=st.id[out], x_m=xy[:, 0], y_m=xy[:, 1], vx_mps=v[:, 0], vy_mps=v[:, 1], xyxy=xyxy,
+                    measured=measured[out], cls=cls[out])
         return [det, tr]

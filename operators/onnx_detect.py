@@ -577,5 +577,53 @@ class OnnxDetector:
 
     def on_item(self, gf: GeoFrame) -> list:
         ctx = gf.ctx
+        if ctx.turn_deg and ctx.A_ref is not None:
+            return [gf, self._road_frame(gf)]
         boxes, scores, cls = self.detect(gf.frame.image, self.scale_for(ctx.gsd_m))
         return [gf, Detections(ctx=ctx, xyxy=boxes, xyxy_ref=ctx.boxes_to_ref(boxes), score=scores, cls=cls)]
+
+    def detect_turned(self, img: np.ndarray, turn_deg: float,
+                      scale: float | tuple[float, float] = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`detect` on ``img`` turned by ``turn_deg`` (as :func:`cv2.getRotationMatrix2D` takes it:
+        counter-clockwise on the screen), into a canvas that holds all of it, the corners filled as the
+        margin is (``pad_fill``; ``reflect``: grey): a vehicle on a road that the turn lines up with the
+        axes gets a tight box, apart from its neighbours'. Returns (corners (n, 4, 2): each box's corners
+        mapped back to ``img``'s pixels, scores, classes); a box whose centre is off the image is dropped.
+        The canvas has up to twice the image's pixels (at 45 degrees): so much more time."""
+        h, w = img.shape[:2]
+        a = np.radians(turn_deg)
+        R = np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])
+        corners = np.array([[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]]) @ R.T
+        lo = np.floor(corners.min(0))
+        cw, ch = (int(v) for v in np.ceil(corners.max(0) - lo))
+        # continuous pixel coordinates (a pixel spans [i, i + 1]); warpAffine takes pixel centres
+        shift = -lo
+        M_idx = np.c_[R, shift + R @ [0.5, 0.5] - 0.5]
+        fill = self._constant_fill(img) or (114, 114, 114)
+        turned = cv2.warpAffine(img, M_idx, (cw, ch), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                                borderValue=tuple(int(c) for c in fill))
+        boxes, scores, cls = self.detect(turned, scale)
+        c4 = np.stack([boxes[:, [0, 1]], boxes[:, [2, 1]], boxes[:, [2, 3]], boxes[:, [0, 3]]], 1).reshape(-1, 2)
+        fr = ((c4 - shift) @ R).reshape(-1, 4, 2)  # R is orthonormal: its inverse is its transpose
+        c = fr.mean(1)
+        inside = (c[:, 0] >= 0) & (c[:, 0] <= w) & (c[:, 1] >= 0) & (c[:, 1] <= h)
+        return fr[inside], scores[inside], cls[inside]
+
+    def _road_frame(self, gf: GeoFrame) -> Detections:
+        """:meth:`detect_turned` by the rotation of the frame's map to the road frame (``ctx.turn_deg``,
+        :mod:`operators.stabilise`: the reference's turn and the drone's own yaw since): ``xyxy`` and
+        ``xyxy_ref`` hold each box's corners (loose, as the frame's axes see a diagonal vehicle),
+        ``xyxy_road`` their road-frame box (tight), which the tracker uses."""
+        ctx, img = gf.ctx, gf.frame.image
+        h, w = img.shape[:2]
+        road = ctx.turned()
+        L = road.A_ref[:, :2]
+        fr, scores, cls = self.detect_turned(img, float(np.degrees(np.arctan2(L[0, 1], L[0, 0]))),
+                                             self.scale_for(ctx.gsd_m))
+        xyxy = np.clip(np.concatenate([fr.min(1), fr.max(1)], 1), 0, [w, h, w, h]) if len(fr) else np.zeros((0, 4))
+
+        def boxes_in(A):
+            p = (fr.reshape(-1, 2) @ A[:, :2].T + A[:, 2]).reshape(-1, 4, 2)
+            return np.concatenate([p.min(1), p.max(1)], 1) if len(p) else np.zeros((0, 4))
+        return Detections(ctx=ctx, xyxy=xyxy, xyxy_ref=boxes_in(ctx.A_ref), score=scores, cls=cls,
+                          xyxy_road=boxes_in(road.A_ref))

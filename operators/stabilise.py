@@ -14,6 +14,15 @@ telemetry (``FrameContext.anchor``: :mod:`schemas.geo`).
 
 When too few features agree (``min_inliers``), the last good transform is kept and the frame
 is flagged (``reg_ok`` False), never silently.
+
+**The road frame.** A road diagonal in the image puts its vehicles diagonal too: their axis-aligned
+boxes are loose and those of vehicles side by side overlap, so the detector and the tracker work in
+the reference frame turned to the road (``FrameContext.turn_deg``, :meth:`~schemas.messages.FrameContext.turned`).
+The turn is ``turn_deg`` when given, else measured on the reference frame (:func:`edge_turn`): the
+dominant orientation of its edges modulo 90 degrees (a road's kerbs, markings and vehicles; a
+city's blocks, which run with its streets), used where it lies at least ``turn_min_deg`` off the
+image's axes and stands out of the orientations' spread (``TURN_PEAK``); else 0 (no turn, no cost).
+Modulo 90: the detector finds vehicles along either axis, so a crossroads needs no turn.
 """
 
 from __future__ import annotations
@@ -27,6 +36,36 @@ from harpy.schemas.geo import Anchor
 from harpy.schemas.messages import GeoFrame
 from harpy.streams.validate import MAX_FRAME_PX, Limit, checked
 
+TURN_PEAK = 2.0  # the edges' dominant orientation, against the mean of all: below this the frame has none
+TURN_BIN_DEG = 0.5  # the orientation histogram's bins (the measured turn is a multiple of this)
+TURN_SIGMA_PX = 1.5  # smoothing before the gradients: a bare 3x3 Sobel pulls orientations toward the axes (2 degrees
+#                      of 35 on the simulator's diagonal highway at 480 px; 0.05 with this)
+
+
+def edge_turn(gray: np.ndarray) -> tuple[float, float]:
+    """(turn, peak) of a grey image: ``turn`` in (-45, 45] degrees (as :func:`cv2.getRotationMatrix2D`
+    takes it) lines its dominant edges up with the image's axes; ``peak`` how far that orientation
+    stands out (the smoothed histogram's top over its mean; 1: none). Gradients by Sobel, each
+    orientation (after a Gaussian of ``TURN_SIGMA_PX``) modulo 90 degrees weighted by its squared magnitude (edges over texture), in
+    ``TURN_BIN_DEG`` bins smoothed circularly by a 2-degree Gaussian. Deterministic: integer bins."""
+    g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), TURN_SIGMA_PX)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)[5:-5, 5:-5]
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)[5:-5, 5:-5]
+    n = int(round(90 / TURN_BIN_DEG))
+    if gx.size == 0:
+        return 0.0, 1.0
+    a = np.degrees(np.arctan2(gy, gx)) % 90.0
+    b = np.minimum((a / TURN_BIN_DEG).astype(np.int64), n - 1)
+    hist = np.bincount(b.ravel(), weights=(gx * gx + gy * gy).ravel().astype(np.float64), minlength=n)
+    if not hist.sum() > 0:
+        return 0.0, 1.0
+    h = int(round(6 / TURN_BIN_DEG))
+    k = np.exp(-0.5 * (np.arange(-h, h + 1) / (2.0 / TURN_BIN_DEG)) ** 2)
+    smooth = np.convolve(np.r_[hist[-h:], hist, hist[:h]], k, "valid")
+    i = int(np.argmax(smooth))
+    deg = (i + 0.5) * TURN_BIN_DEG
+    return (deg - 90.0 if deg > 45.0 else deg), float(smooth[i] / smooth.mean())
+
 
 @checked({
     "proc_width": Limit(32, MAX_FRAME_PX, kind="int", unit="px"),
@@ -37,6 +76,8 @@ from harpy.streams.validate import MAX_FRAME_PX, Limit, checked
     "ransac_px": Limit(0, 50, lo_open=True, unit="px"),
     "min_inliers": Limit(3, 10_000, kind="int"),
     "max_features": Limit(10, 100_000, kind="int"),
+    "turn_deg": Limit(-45, 45, optional=True, unit="deg", what="the road frame's turn; none: measured, 0: none"),
+    "turn_min_deg": Limit(0, 45, unit="deg", what="a measured turn smaller than this is none"),
 })
 @dataclass(frozen=True)
 class Config:
@@ -46,7 +87,10 @@ class Config:
     or two for a hovering drone); ``max_patch_err``: a followed corner whose patch differs from the
     reference's by more than this mean grey level (or three times the frame's median) is not used;
     ``ransac_px``: inlier threshold at proc width; ``min_inliers``: fewer agreeing pairs keep the
-    previous transform; ``max_features``: ORB features of the fallback."""
+    previous transform; ``max_features``: ORB features of the fallback; ``turn_deg``: the turn
+    (degrees, counter-clockwise on the screen) from the reference frame to the road frame the
+    detector and the tracker work in (None: measured on the reference frame, :func:`edge_turn`; 0:
+    none); ``turn_min_deg``: a measured turn under this is none (a road along the image's axes)."""
 
     proc_width: int = 480
     corners: int = 200
@@ -56,6 +100,8 @@ class Config:
     ransac_px: float = 0.75
     min_inliers: int = 40
     max_features: int = 1000
+    turn_deg: float | None = None
+    turn_min_deg: float = 10.0
 
     def build(self, state: "State | None") -> "Logic":
         return Logic(self, state or State())
@@ -71,6 +117,7 @@ class State:
     ref_corners: np.ndarray | None = None  # (N, 2) float32 corners of the reference, proc scale
     anchor: Anchor | None = None           # the reference frame on the Earth (its telemetry's fix)
     anchor_why: str = ""                   # why there is none
+    turn_deg: float = 0.0                  # reference frame -> road frame (FrameContext.turn_deg)
 
 
 def shrink(gray: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
@@ -107,10 +154,15 @@ class Logic:
         s = self.st
         cp = lambda a: None if a is None else a.copy()  # noqa: E731
         return State(cp(s.ref_pts), cp(s.ref_desc), s.gsd_ref_m, cp(s.last_A), cp(s.ref_gray), cp(s.ref_corners),
-                     s.anchor, s.anchor_why)
+                     s.anchor, s.anchor_why, s.turn_deg)
 
     def on_eof(self) -> list:
         return []
+
+    def road_frame(self) -> dict:
+        """For run.json: the turn from the reference frame to the road frame, and where it came from."""
+        source = "config" if self.cfg.turn_deg is not None else "measured"
+        return {"turn_deg": self.st.turn_deg, "source": source if self.st.ref_gray is not None else "no frame"}
 
     def on_item(self, gf: GeoFrame) -> list:
         cfg, st = self.cfg, self.st
@@ -129,8 +181,13 @@ class Logic:
             st.gsd_ref_m = gf.ctx.gsd_m
             st.anchor, st.anchor_why = gf.ctx.geo, gf.ctx.geo_why
             st.last_A = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+            if cfg.turn_deg is not None:
+                st.turn_deg = float(cfg.turn_deg)
+            else:
+                turn, peak = edge_turn(gray)
+                st.turn_deg = turn if abs(turn) >= cfg.turn_min_deg and peak >= TURN_PEAK else 0.0
             ctx = replace(gf.ctx, A_ref=st.last_A.copy(), reg_ok=True, reg_inliers=len(st.ref_corners),
-                          gsd_ref_m=st.gsd_ref_m, anchor=st.anchor, anchor_why=st.anchor_why)
+                          gsd_ref_m=st.gsd_ref_m, anchor=st.anchor, anchor_why=st.anchor_why, turn_deg=st.turn_deg)
             return [GeoFrame(gf.frame, ctx)]
         A, inliers, ok = self._lk(gray, st.last_A, S, S_inv)
         if not ok:
@@ -142,7 +199,7 @@ class Logic:
         if ok:
             st.last_A = A
         ctx = replace(gf.ctx, A_ref=st.last_A.copy(), reg_ok=ok, reg_inliers=inliers, gsd_ref_m=st.gsd_ref_m,
-                      anchor=st.anchor, anchor_why=st.anchor_why)
+                      anchor=st.anchor, anchor_why=st.anchor_why, turn_deg=st.turn_deg)
         return [GeoFrame(gf.frame, ctx)]
 
     def _lk(self, gray, A0, S, S_inv):

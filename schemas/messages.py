@@ -8,7 +8,7 @@ leaves the chain, :class:`McapOut` (a message for the output MCAP) and :class:`T
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -131,6 +131,10 @@ class FrameContext:
     (from :mod:`operators.telemetry`; None, and ``geo_why`` says why, without GPS or heading);
     ``anchor``: the same for the reference frame, which places the run's ground frame on the
     Earth (:mod:`schemas.geo`; set by :mod:`operators.stabilise`, ``anchor_why`` when None).
+    ``turn_deg``: the turn (degrees, as :func:`cv2.getRotationMatrix2D` takes it: counter-clockwise
+    on the screen) about the reference centre that lines the road up with the image's axes, the
+    *road frame* the detector and the tracker work in (set by :mod:`operators.stabilise`; 0: none,
+    the reference frame is the road frame).
     """
 
     t_ns: int
@@ -151,6 +155,7 @@ class FrameContext:
     geo_why: str = ""
     anchor: Anchor | None = None
     anchor_why: str = ""
+    turn_deg: float = 0.0
 
     def to_ground(self, uv: np.ndarray) -> np.ndarray:
         """Frame pixels (N, 2) to ground metres (N, 2) in the run's ground frame."""
@@ -188,6 +193,28 @@ class FrameContext:
         Mi = self.ref_inverse()
         return ref @ Mi[:, :2].T + Mi[:, 2]
 
+    def turn(self) -> np.ndarray:
+        """2x2 linear part of the turn by ``turn_deg`` (reference pixels about the centre to road-frame pixels)."""
+        a = np.radians(self.turn_deg)
+        return np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])
+
+    def turned(self) -> "FrameContext":
+        """This frame's context with the road frame as its reference: ``A_ref`` then takes frame pixels to
+        road-frame pixels and the ground frame turns with it (its x along the road); ``turn_deg`` 0.
+        :meth:`ground_turn` takes its ground coordinates back to the run's."""
+        if not self.turn_deg:
+            return self
+        R, c = self.turn(), np.array([self.cx, self.cy])
+        A = np.empty((2, 3))
+        A[:, :2] = R @ self.A_ref[:, :2]
+        A[:, 2] = R @ (self.A_ref[:, 2] - c) + c
+        return replace(self, A_ref=A, turn_deg=0.0)
+
+    def ground_turn(self) -> np.ndarray:
+        """2x2 matrix taking the run's ground coordinates to those of :meth:`turned` (its transpose: back)."""
+        F = np.diag([1.0, -1.0])
+        return F @ self.turn() @ F
+
 
 @dataclass(frozen=True, eq=False)
 class GeoFrame:
@@ -204,13 +231,19 @@ def _boxes(a) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class Detections:
-    """Vehicles found in one frame: boxes (x0, y0, x1, y1) in frame pixels and in reference pixels."""
+    """Vehicles found in one frame: boxes (x0, y0, x1, y1) in frame pixels and in reference pixels.
+
+    ``xyxy_road``: the same boxes in the road frame (``ctx.turned()``'s reference pixels), where a
+    detector found them in the frame turned to the road (:mod:`operators.onnx_detect`): tight round a
+    vehicle that is diagonal in the image, where its frame and reference boxes are not. None: not
+    given (the tracker then works in the reference frame)."""
 
     ctx: FrameContext
     xyxy: np.ndarray
     xyxy_ref: np.ndarray
     score: np.ndarray
     cls: np.ndarray
+    xyxy_road: np.ndarray | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "xyxy", _boxes(self.xyxy))
@@ -220,6 +253,10 @@ class Detections:
         object.__setattr__(self, "cls", np.asarray(self.cls, np.int8).reshape(n))
         if self.xyxy_ref.shape != (n, 4):
             raise ValueError(f"detections: xyxy_ref expected ({n}, 4), got {self.xyxy_ref.shape}")
+        if self.xyxy_road is not None:
+            object.__setattr__(self, "xyxy_road", _boxes(self.xyxy_road))
+            if self.xyxy_road.shape != (n, 4):
+                raise ValueError(f"detections: xyxy_road expected ({n}, 4), got {self.xyxy_road.shape}")
 
     def __len__(self) -> int:
         return len(self.xyxy)

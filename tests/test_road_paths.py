@@ -36,6 +36,9 @@ def test_the_road_axis_and_lanes_are_learned_at_any_angle(pair):
         assert road["angle_deg"] == pytest.approx(angle, abs=2.0)  # the drone's yaw drifts a little
         assert len(road["lanes"]["+1"]) == len(road["lanes"]["-1"]) == 3
         assert rec["x_range_m"] == road["x_range_m"] and rec["x_range_m"][1] - rec["x_range_m"][0] > 50
+        # the detector and the tracker worked in the frame turned to the road, measured on the first frame
+        assert rec["road_frame"]["source"] == "measured"
+        assert rec["road_frame"]["turn_deg"] == (pytest.approx(-angle, abs=2.0) if angle else 0.0)
 
 
 def test_a_diagonal_road_gives_the_figures_of_an_aligned_one(pair):

@@ -7,7 +7,7 @@ import pytest
 
 from harpy.operators.kalman import Config
 
-from .helpers import dets_at
+from .helpers import ctx, dets_at
 
 
 def drive(cfg, frames, split_at=None):
@@ -305,3 +305,54 @@ def test_footprints_of_diagonal_boxes():
         assert inter[0] == 0.0
     inter, aa, ab = footprint_overlap(box, box, u, 0.35)
     assert inter[0] == aa[0] == ab[0]
+
+
+def _in_road_frame(vehicles, n_frames=30, turn_deg=-35.0):
+    """Vehicles at 12 m/s on a road at 35 degrees, as the detector gives them from the frame turned to the
+    road: tight road-frame boxes, and the loose reference boxes round them. ``vehicles``: (metres to the
+    left of the middle lane, (length, width) m, first frame seen) each."""
+    from dataclasses import replace
+
+    from harpy.schemas.messages import Detections
+
+    a = np.radians(35.0)
+    along, left = np.array([np.cos(a), np.sin(a)]), np.array([-np.sin(a), np.cos(a)])
+    frames, truth = [], []
+    for k in range(n_frames):
+        c = replace(ctx(k * 0.1, k), turn_deg=turn_deg)
+        seen = [v for v in vehicles if k >= v[2]]
+        g = np.array([-15 * along + 12.0 * k * 0.1 * along + off * left for off, _, _ in seen]).reshape(-1, 2)
+        ref = c.ground_to_ref(g)
+        road = ref @ c.turn().T + (np.array([c.cx, c.cy]) - c.turn() @ [c.cx, c.cy])
+        half = np.array([size for _, size, _ in seen]).reshape(-1, 2) / 0.1 / 2
+        tight = np.concatenate([road - half, road + half], 1)
+        spread = np.abs(half @ np.abs(c.turn()))  # road-frame half sizes through the inverse turn: the loose box's
+        loose = np.concatenate([ref - spread, ref + spread], 1)
+        frames.append(Detections(ctx=c, xyxy=loose, xyxy_ref=loose, score=np.ones(len(g)), cls=np.full(len(g), 2),
+                                 xyxy_road=tight))
+        truth.append(g)
+    return frames, truth
+
+
+def test_the_tracker_works_in_the_road_frame_and_answers_in_the_runs_ground_frame():
+    frames, truth = _in_road_frame([(-3.6, (12.0, 2.5), 0), (0.0, (12.0, 2.5), 0), (3.6, (12.0, 2.5), 0)])
+    tr = drive(Config(), frames)
+    last = tr[-1]
+    assert len(last) == 3 and len({int(i) for t in tr for i in t.id}) == 3
+    order = np.argsort(last.id)
+    assert np.allclose(np.c_[last.x_m, last.y_m][order], truth[-1], atol=0.15)
+    a = np.radians(35.0)
+    assert np.allclose(np.c_[last.vx_mps, last.vy_mps], [12 * np.cos(a), 12 * np.sin(a)], atol=0.5)
+    # its frame boxes hold the turned trucks, as the detector's frame boxes do
+    assert np.allclose(last.xyxy[order], frames[-1].xyxy, atol=3.0)
+
+
+def test_in_the_road_frame_a_car_beside_a_truck_is_not_a_part_of_it():
+    # from frame 15 a car drives 3.6 m to the left of a truck: in the reference frame its loose box lies
+    # mostly inside the truck's, in the road frame the two tight boxes do not touch
+    from dataclasses import replace
+
+    frames, _ = _in_road_frame([(0.0, (12.0, 2.5), 0), (3.6, (4.5, 1.8), 15)], n_frames=40)
+    bare = Config(footprint_deg=90.0, axis_m=0.0)  # neither the footprints nor the axis test
+    assert len(drive(bare, frames)[-1]) == 2
+    assert len(drive(bare, [replace(d, xyxy_road=None) for d in frames])[-1]) == 1  # the car taken for a part

@@ -354,3 +354,29 @@ def test_a_still_smaller_than_the_graphs_top_k_is_padded_not_a_failure():
     boxes = det.detect(img)
     assert boxes is not None
     det.detect_auto(np.full((300, 500, 3), 128, np.uint8))  # enlarges from small steps: no failure either
+
+
+def test_a_frame_turned_to_the_road_gives_tight_road_boxes_and_the_frame_boxes_round_them(tmp_path):
+    from dataclasses import replace
+    # the model's boxes are in the turned canvas: a 300 x 200 frame turned by 30 degrees clockwise on the
+    # screen (turn_deg -30) fills a canvas of 360 x 324 px; at gsd NaN the canvas is fed as it is
+    out = np.array([[[150, 150, 190, 166, 0.9, 0],    # a 40 x 16 px car near the middle: kept
+                     [2, 2, 20, 10, 0.9, 0]]], np.float32)  # the canvas's corner, off the frame: dropped
+    p = constant_model(tmp_path / "free.onnx", out, FREE, size=None)
+    det = OnnxConfig(str(p)).build()
+    gf = _gf(np.zeros((200, 300, 3), np.uint8), float("nan"))
+    gf = type(gf)(gf.frame, replace(gf.ctx, turn_deg=-30.0))
+    res = det.on_item(gf)[1]
+    assert len(res) == 1 and res.xyxy_road is not None
+    w, h = res.xyxy_road[0, 2:] - res.xyxy_road[0, :2]
+    assert (w, h) == (pytest.approx(40.0), pytest.approx(16.0))  # the road frame holds the box as the network drew it
+    c, s = np.cos(np.radians(30)), np.sin(np.radians(30))
+    fw, fh = res.xyxy[0, 2:] - res.xyxy[0, :2]
+    assert (fw, fh) == (pytest.approx(40 * c + 16 * s), pytest.approx(40 * s + 16 * c))  # the frame box holds it turned
+    assert np.allclose(res.xyxy, res.xyxy_ref)  # identity registration
+    # the box's centre, through the road frame's map back to the frame, is the frame box's centre
+    road = gf.ctx.turned()
+    rc = (res.xyxy_road[0, :2] + res.xyxy_road[0, 2:]) / 2
+    assert np.allclose(road.ref_to_frame(rc[None])[0], (res.xyxy[0, :2] + res.xyxy[0, 2:]) / 2)
+    # no turn: the frame as before, and no road boxes
+    assert det.on_item(_gf(np.zeros((200, 300, 3), np.uint8), float("nan")))[1].xyxy_road is None

@@ -80,3 +80,46 @@ def test_config_values_out_of_range_are_one_line_naming_the_key(field, value):
     with pytest.raises(BadInput, match=f"^{field} = .*plausible") as e:
         Config(**{field: value})
     assert "\n" not in str(e.value)
+
+
+def road_image(angle_deg: float, seed: int = 0, w: int = 480, h: int = 270) -> np.ndarray:
+    """Texture with a road across it: kerbs and dashed lane lines at ``angle_deg`` (counter-clockwise on the screen)."""
+    img = texture(seed, w, h).copy()
+    a = np.radians(angle_deg)
+    d, n = np.array([np.cos(a), -np.sin(a)]), np.array([np.sin(a), np.cos(a)])  # along, across (image y is down)
+    c = np.array([w / 2, h / 2])
+    band = np.array([c + n * o + d * s for o, s in ((-44, -900), (-44, 900), (44, 900), (44, -900))], np.int32)
+    cv2.fillPoly(img, [band], (90, 90, 90), cv2.LINE_AA)  # the asphalt
+    for off, dashed in ((-40, False), (-14, True), (14, True), (40, False)):
+        for s in range(-400, 400, 24 if dashed else 400):
+            p0 = c + n * off + d * s
+            p1 = p0 + d * (12 if dashed else 800)
+            cv2.line(img, tuple(int(v) for v in p0), tuple(int(v) for v in p1), (235, 235, 235), 2, cv2.LINE_AA)
+    return img
+
+
+@pytest.mark.parametrize("angle", [35.0, -20.0, 62.0, 12.0])
+def test_the_road_frame_turn_is_read_off_the_reference_frames_edges(angle):
+    from harpy.operators.stabilise import edge_turn
+
+    gray = cv2.cvtColor(road_image(angle), cv2.COLOR_BGR2GRAY)
+    turn, peak = edge_turn(gray)
+    want = -angle if abs(angle) <= 45 else 90 - angle  # the smaller turn to either axis (62 -> 28: along y)
+    assert turn == pytest.approx(want, abs=1.0) and peak > 2.0
+
+
+def test_the_turn_is_the_references_measured_given_or_none_and_every_frame_carries_it():
+    frames = [road_image(35.0)] * 3
+    for cfg, want in ((Config(), -35.0), (Config(turn_deg=0.0), 0.0), (Config(turn_deg=12.5), 12.5),
+                      (Config(turn_min_deg=40.0), 0.0)):
+        logic = cfg.build(None)
+        turns = [logic.on_item(GeoFrame(Frame(t_ns=k * 100_000_000, index=k, image=f), ctx(k * 0.1, k, W=480, H=270)))[0]
+                 .ctx.turn_deg for k, f in enumerate(frames)]
+        assert turns[0] == pytest.approx(want, abs=1.0) and turns == [turns[0]] * 3
+        assert logic.road_frame()["source"] == ("measured" if cfg.turn_deg is None else "config")
+    # a road along the image's axis, and no road at all: no turn (no cost)
+    for img in (road_image(0.0), texture(3, 480, 270)):
+        gf = Config().build(None).on_item(GeoFrame(Frame(t_ns=0, index=0, image=img), ctx(0.0, W=480, H=270)))[0]
+        assert gf.ctx.turn_deg == 0.0
+    with pytest.raises(Exception, match="turn_deg"):
+        Config(turn_deg=60.0)
