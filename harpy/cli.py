@@ -386,6 +386,8 @@ def _run(a) -> int:
     sc = rec.get("scale_check") or {}
     if sc.get("verdict") == "suspect":
         print(f"harpy run: warning: {a.out}: the ground resolution looks wrong: {sc['message']}", file=sys.stderr)
+    if (rec.get("road_frame") or {}).get("warning"):
+        print(f"harpy run: warning: {a.out}: {rec['road_frame']['warning']}", file=sys.stderr)
     for d in rec.get("input_damage", []):
         print(f"harpy run: warning: {a.log}: damaged at bytes {d['start']}-{d['end']} ({d['reason']}); no message "
               "was lost there", file=sys.stderr)

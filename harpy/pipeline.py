@@ -492,7 +492,7 @@ def run(log: str | Path, out_dir: str | Path, cfg: RunConfig, start_s: float | N
         "frames": rt.frames, "unknown_topics": rt.unknown,
         "road": road_rec, **_junction_record(rt), "tracks_left_out": rt.logic("track_outputs").left_out(),
         "geo": rt.logic("track_outputs").geo(cfg.telemetry.heading_sigma_deg),
-        "road_frame": rt.logic("stabilise").road_frame(),
+        "road_frame": rt.logic("stabilise").road_frame(road_rec["angle_deg"] if road_rec and road_rec["learned"] else None),
         "frame_px": rt.logic("track_outputs").frame_px(),
         "versions": _versions(),
         "status": status, "error": None if error is None else str(error),

@@ -21,7 +21,8 @@ the reference frame turned to the road (``FrameContext.turn_deg``, :meth:`~schem
 The turn is ``turn_deg`` when given, else measured on the reference frame (:func:`edge_turn`): the
 dominant orientation of its edges modulo 90 degrees (a road's kerbs, markings and vehicles; a
 city's blocks, which run with its streets), used where it lies at least ``turn_min_deg`` off the
-image's axes and stands out of the orientations' spread (``TURN_PEAK``); else 0 (no turn, no cost).
+image's axes and its edges outnumber those along the axes (``TURN_PEAK``: a junction of a diagonal
+road with an aligned one, which no turn serves, is not turned); else 0 (no turn, no cost).
 Modulo 90: the detector finds vehicles along either axis, so a crossroads needs no turn.
 """
 
@@ -36,7 +37,7 @@ from harpy.schemas.geo import Anchor
 from harpy.schemas.messages import GeoFrame
 from harpy.streams.validate import MAX_FRAME_PX, Limit, checked
 
-TURN_PEAK = 2.0  # the edges' dominant orientation, against the mean of all: below this the frame has none
+TURN_PEAK = 2.0  # the edges along the dominant orientation against those along the image's axes: below this, no turn
 TURN_BIN_DEG = 0.5  # the orientation histogram's bins (the measured turn is a multiple of this)
 TURN_SIGMA_PX = 1.5  # smoothing before the gradients: a bare 3x3 Sobel pulls orientations toward the axes (2 degrees
 #                      of 35 on the simulator's diagonal highway at 480 px; 0.05 with this)
@@ -45,7 +46,9 @@ TURN_SIGMA_PX = 1.5  # smoothing before the gradients: a bare 3x3 Sobel pulls or
 def edge_turn(gray: np.ndarray) -> tuple[float, float]:
     """(turn, peak) of a grey image: ``turn`` in (-45, 45] degrees (as :func:`cv2.getRotationMatrix2D`
     takes it) lines its dominant edges up with the image's axes; ``peak`` how far that orientation
-    stands out (the smoothed histogram's top over its mean; 1: none). Gradients by Sobel, each
+    stands out over the image's axes (the smoothed histogram's top over its value at 0 degrees: 1 where
+    the axes hold as many edges, as at a crossroads of a diagonal road and an aligned one, where no
+    turn serves both). Gradients by Sobel, each
     orientation (after a Gaussian of ``TURN_SIGMA_PX``) modulo 90 degrees weighted by its squared magnitude (edges over texture), in
     ``TURN_BIN_DEG`` bins smoothed circularly by a 2-degree Gaussian. Deterministic: integer bins."""
     g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), TURN_SIGMA_PX)
@@ -64,7 +67,8 @@ def edge_turn(gray: np.ndarray) -> tuple[float, float]:
     smooth = np.convolve(np.r_[hist[-h:], hist, hist[:h]], k, "valid")
     i = int(np.argmax(smooth))
     deg = (i + 0.5) * TURN_BIN_DEG
-    return (deg - 90.0 if deg > 45.0 else deg), float(smooth[i] / smooth.mean())
+    axis = max(smooth[0], smooth[-1])  # the bins either side of 0 degrees
+    return (deg - 90.0 if deg > 45.0 else deg), float(smooth[i] / max(axis, 1e-12))
 
 
 @checked({
@@ -159,10 +163,24 @@ class Logic:
     def on_eof(self) -> list:
         return []
 
-    def road_frame(self) -> dict:
-        """For run.json: the turn from the reference frame to the road frame, and where it came from."""
+    def road_frame(self, road_deg: float | None = None) -> dict:
+        """For run.json: the turn from the reference frame to the road frame and where it came from; with
+        ``road_deg`` (the road's angle the road step learned from the tracks, ground frame) how far that
+        road lies off the road frame's axes, and a ``warning`` where it is ``turn_min_deg`` or more (the
+        edges said another direction than the traffic: a junction, a building grid off the street's),
+        with the turn that lines that road up."""
         source = "config" if self.cfg.turn_deg is not None else "measured"
-        return {"turn_deg": self.st.turn_deg, "source": source if self.st.ref_gray is not None else "no frame"}
+        rec = {"turn_deg": self.st.turn_deg, "source": source if self.st.ref_gray is not None else "no frame"}
+        if road_deg is not None:
+            # the ground frame's y is up, the pixels' down: a road at +a in the ground is at -a on the screen
+            off = (-road_deg - self.st.turn_deg + 45.0) % 90.0 - 45.0
+            rec["road_off_axis_deg"] = round(off, 3)
+            if abs(off) >= self.cfg.turn_min_deg:
+                want = round((-road_deg + 45.0) % 90.0 - 45.0, 1)
+                rec["warning"] = (f"the road learned from the tracks lies {abs(off):.1f} degrees off the road frame's axes "
+                                  f"(turn {self.st.turn_deg:g}, {source}): give [stabilise] turn_deg = {want:g} "
+                                  "(or 0 for none) and run again")
+        return rec
 
     def on_item(self, gf: GeoFrame) -> list:
         cfg, st = self.cfg, self.st

@@ -82,9 +82,18 @@ def test_config_values_out_of_range_are_one_line_naming_the_key(field, value):
     assert "\n" not in str(e.value)
 
 
-def road_image(angle_deg: float, seed: int = 0, w: int = 480, h: int = 270) -> np.ndarray:
-    """Texture with a road across it: kerbs and dashed lane lines at ``angle_deg`` (counter-clockwise on the screen)."""
+def road_image(angle_deg: float, seed: int = 0, w: int = 480, h: int = 270, also: float | None = None) -> np.ndarray:
+    """Texture with a road across it: kerbs and dashed lane lines at ``angle_deg`` (counter-clockwise on the
+    screen); ``also``: a second road at that angle crossing it."""
     img = texture(seed, w, h).copy()
+    _road(img, angle_deg)
+    if also is not None:
+        _road(img, also)
+    return img
+
+
+def _road(img: np.ndarray, angle_deg: float) -> None:
+    h, w = img.shape[:2]
     a = np.radians(angle_deg)
     d, n = np.array([np.cos(a), -np.sin(a)]), np.array([np.sin(a), np.cos(a)])  # along, across (image y is down)
     c = np.array([w / 2, h / 2])
@@ -95,7 +104,6 @@ def road_image(angle_deg: float, seed: int = 0, w: int = 480, h: int = 270) -> n
             p0 = c + n * off + d * s
             p1 = p0 + d * (12 if dashed else 800)
             cv2.line(img, tuple(int(v) for v in p0), tuple(int(v) for v in p1), (235, 235, 235), 2, cv2.LINE_AA)
-    return img
 
 
 @pytest.mark.parametrize("angle", [35.0, -20.0, 62.0, 12.0])
@@ -117,9 +125,21 @@ def test_the_turn_is_the_references_measured_given_or_none_and_every_frame_carri
                  .ctx.turn_deg for k, f in enumerate(frames)]
         assert turns[0] == pytest.approx(want, abs=1.0) and turns == [turns[0]] * 3
         assert logic.road_frame()["source"] == ("measured" if cfg.turn_deg is None else "config")
-    # a road along the image's axis, and no road at all: no turn (no cost)
-    for img in (road_image(0.0), texture(3, 480, 270)):
+    # a road along the image's axis, no road at all, and a diagonal road crossing an aligned one (no turn
+    # serves both): no turn (no cost)
+    for img in (road_image(0.0), texture(3, 480, 270), road_image(35.0, also=90.0)):
         gf = Config().build(None).on_item(GeoFrame(Frame(t_ns=0, index=0, image=img), ctx(0.0, W=480, H=270)))[0]
         assert gf.ctx.turn_deg == 0.0
     with pytest.raises(Exception, match="turn_deg"):
         Config(turn_deg=60.0)
+
+
+def test_run_json_warns_where_the_road_the_tracks_drove_lies_off_the_road_frame():
+    logic = Config().build(None)
+    logic.on_item(GeoFrame(Frame(t_ns=0, index=0, image=road_image(35.0)), ctx(0.0, W=480, H=270)))
+    ok = logic.road_frame(34.6)  # the road step's angle (ground frame, y up): the turn lines it up
+    assert abs(ok["road_off_axis_deg"]) < 1.0 and "warning" not in ok
+    off = logic.road_frame(5.0)  # the traffic drove 5 degrees off the image's x axis: the edges misled the turn
+    assert off["road_off_axis_deg"] == pytest.approx(30.0, abs=1.0)
+    assert "turn_deg = -5" in off["warning"]
+    assert "warning" not in Config(turn_deg=0.0).build(None).road_frame(3.0)
