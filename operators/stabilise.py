@@ -40,7 +40,7 @@ from harpy.streams.validate import MAX_FRAME_PX, Limit, checked
 TURN_PEAK = 2.0  # the edges along the dominant orientation against those along the image's axes: below this, no turn
 TURN_BIN_DEG = 0.5  # the orientation histogram's bins (the measured turn is a multiple of this)
 TURN_SIGMA_PX = 1.5  # smoothing before the gradients: a bare 3x3 Sobel pulls orientations toward the axes (2 degrees
-#                      of 35 on the simulator's diagonal highway at 480 px; 0.05 with this)
+#                      of 35 on the simulator's diagonal highway at 480 px; 0.1 with this)
 
 
 def edge_turn(gray: np.ndarray) -> tuple[float, float]:
@@ -48,9 +48,9 @@ def edge_turn(gray: np.ndarray) -> tuple[float, float]:
     takes it) lines its dominant edges up with the image's axes; ``peak`` how far that orientation
     stands out over the image's axes (the smoothed histogram's top over its value at 0 degrees: 1 where
     the axes hold as many edges, as at a crossroads of a diagonal road and an aligned one, where no
-    turn serves both). Gradients by Sobel, each
-    orientation (after a Gaussian of ``TURN_SIGMA_PX``) modulo 90 degrees weighted by its squared magnitude (edges over texture), in
-    ``TURN_BIN_DEG`` bins smoothed circularly by a 2-degree Gaussian. Deterministic: integer bins."""
+    turn serves both). Gradients by Sobel after a Gaussian of ``TURN_SIGMA_PX``; each orientation
+    modulo 90 degrees, weighted by its squared magnitude (edges over texture), in ``TURN_BIN_DEG`` bins
+    smoothed circularly by a 2-degree Gaussian. Deterministic: integer bins."""
     g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), TURN_SIGMA_PX)
     gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)[5:-5, 5:-5]
     gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)[5:-5, 5:-5]
