@@ -143,3 +143,14 @@ def test_run_json_warns_where_the_road_the_tracks_drove_lies_off_the_road_frame(
     assert off["road_off_axis_deg"] == pytest.approx(30.0, abs=1.0)
     assert "turn_deg = -5" in off["warning"]
     assert "warning" not in Config(turn_deg=0.0).build(None).road_frame(3.0)
+
+
+def test_the_turn_survives_the_state_a_range_run_and_a_resume_start_from():
+    from harpy.streams import state as state_codec
+
+    logic = Config().build(None)
+    img = road_image(35.0)
+    logic.on_item(GeoFrame(Frame(t_ns=0, index=0, image=img), ctx(0.0, W=480, H=270)))
+    back = state_codec.loads(state_codec.dumps(logic.snapshot()))
+    gf = Config().build(back).on_item(GeoFrame(Frame(t_ns=10**8, index=1, image=img), ctx(0.1, 1, W=480, H=270)))[0]
+    assert gf.ctx.turn_deg == logic.st.turn_deg != 0.0
