@@ -168,14 +168,14 @@ class Logic:
         ``road_deg`` (the road's angle the road step learned from the tracks, ground frame) how far that
         road lies off the road frame's axes, and a ``warning`` where it is ``turn_min_deg`` or more (the
         edges said another direction than the traffic: a junction, a building grid off the street's),
-        with the turn that lines that road up."""
+        with the turn that lines that road up; none where ``turn_deg`` 0 was given (no turn wanted)."""
         source = "config" if self.cfg.turn_deg is not None else "measured"
         rec = {"turn_deg": self.st.turn_deg, "source": source if self.st.ref_gray is not None else "no frame"}
         if road_deg is not None:
             # the ground frame's y is up, the pixels' down: a road at +a in the ground is at -a on the screen
             off = (-road_deg - self.st.turn_deg + 45.0) % 90.0 - 45.0
             rec["road_off_axis_deg"] = round(off, 3)
-            if abs(off) >= self.cfg.turn_min_deg:
+            if abs(off) >= self.cfg.turn_min_deg and self.cfg.turn_deg != 0:  # 0 given: no turn wanted
                 want = round((-road_deg + 45.0) % 90.0 - 45.0, 1)
                 rec["warning"] = (f"the road learned from the tracks lies {abs(off):.1f} degrees off the road frame's axes "
                                   f"(turn {self.st.turn_deg:g}, {source}): give [stabilise] turn_deg = {want:g} "
