@@ -143,6 +143,12 @@ def test_run_json_warns_where_the_road_the_tracks_drove_lies_off_the_road_frame(
     assert off["road_off_axis_deg"] == pytest.approx(30.0, abs=1.0)
     assert "turn_deg = -5" in off["warning"]
     assert "warning" not in Config(turn_deg=0.0).build(None).road_frame(3.0)
+    # edges along the axes (no turn measured) under traffic that drives at 35 degrees: a warning; none
+    # where the user turned the road frame off
+    flat = Config().build(None)
+    flat.on_item(GeoFrame(Frame(t_ns=0, index=0, image=road_image(0.0)), ctx(0.0, W=480, H=270)))
+    assert "turn_deg = -35" in flat.road_frame(35.0)["warning"]
+    assert "warning" not in Config(turn_deg=0.0).build(None).road_frame(35.0)
 
 
 def test_the_turn_survives_the_state_a_range_run_and_a_resume_start_from():
