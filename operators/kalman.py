@@ -600,5 +600,5 @@ class Logic:
         if Q is not None:  # back to the run's ground frame
             xy, v = xy @ Q, v @ Q
         tr = Tracks(ctx=det.ctx, id=st.id[out], x_m=xy[:, 0], y_m=xy[:, 1], vx_mps=v[:, 0], vy_mps=v[:, 1], xyxy=xyxy,
-                    measured=measured[out], cls=cls[out])
+                    measured=measured[out], cls=cls[out], road_wh_m=None if Q is None else st.wh[out] * ctx.gsd_ref_m)
         return [det, tr]

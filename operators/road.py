@@ -984,8 +984,8 @@ class Logic:
         # (a track that got confirm_m from where it was first seen moved through the view: a vehicle)
         unconfirmed = np.array([not f[3] and f[2] - f[7] < cfg.decide_s * 1e9 and f[6] < cfg.confirm_measured * f[5]
                                 and math.hypot(f[4][-1][1] - f[0], f[4][-1][2] - f[1]) < cfg.confirm_m for f in firsts], bool)
-        ex, ey = self._extents(tr)
-        road = np.select([~on, through, flicker, brief, unconfirmed, self._oversize(ex, ey, tr.vx_mps, tr.vy_mps)],
+        ex, ey, angle, vx, vy = self._extents(tr)
+        road = np.select([~on, through, flicker, brief, unconfirmed, self._oversize(ex, ey, vx, vy, angle)],
                          [OFF_CARRIAGEWAY, PASSED_THROUGH, INTERMITTENT, BRIEF, UNCONFIRMED, OVERSIZE], 0).astype(np.int8)
         # a track that has neither driven nor got away from where it was first seen keeps the reason it was
         # first left out for: a thing standing beside the road that a coast carries onto the carriageway, a
@@ -999,39 +999,47 @@ class Logic:
                 if r == INTERMITTENT:  # where a flicker stood, a standing track found later is that clutter again
                     st.spots = (st.spots + [[float(tr.x_m[i]), float(tr.y_m[i]), tr.ctx.t_ns, int(tr.id[i])]])[-1000:]
         keep = road == 0
-        length, width = self._dims(tr, ex, ey)
+        length, width = self._dims(tr, ex, ey, angle)
         out = replace(tr, direction=direction, lane=lanes, along_m=along, across_m=off, road=road, length_m=length,
                       width_m=width)
         samples = VehicleSamples(t_ns=tr.ctx.t_ns, id=tr.id[keep], x_m=along[keep], direction=direction[keep],
                                  lane=lanes[keep], info=_info(tr.ctx))
         return [out, samples]
 
-    @staticmethod
-    def _extents(tr: Tracks) -> tuple[np.ndarray, np.ndarray]:
-        """The boxes' ground extents along the ground frame's x and y, m."""
+    def _extents(self, tr: Tracks) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, np.ndarray]:
+        """(ex, ey, angle, vx, vy): the boxes' ground extents along the x and y of the frame their boxes
+        are axis-aligned in, m, the road's angle and the tracks' velocities in that frame. The ground
+        frame's; the road frame's where the tracker worked in it (``Tracks.road_wh_m``: a diagonal
+        vehicle's tight box, the road near the frame's axes)."""
+        if tr.road_wh_m is not None:
+            Q = tr.ctx.ground_turn()  # run's ground frame -> the road frame's
+            v = np.c_[tr.vx_mps, tr.vy_mps] @ Q.T
+            return tr.road_wh_m[:, 0], tr.road_wh_m[:, 1], self.st.model.angle_deg + tr.ctx.turn_deg, v[:, 0], v[:, 1]
         g = tr.ctx.to_ground(np.concatenate([tr.xyxy[:, :2], tr.xyxy[:, 2:]]))
         ex, ey = np.abs(g[len(tr):] - g[:len(tr)]).T
-        return ex, ey
+        return ex, ey, self.st.model.angle_deg, tr.vx_mps, tr.vy_mps
 
-    def _dims(self, tr: Tracks, ex: np.ndarray, ey: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Length and width of each box along and across the road (:func:`box_dims`); NaN for a
-        coasting track (its box is the filter's, not a measurement) and a box cut by the frame's edge."""
-        length, width = box_dims(ex, ey, self.st.model.angle_deg)
+    def _dims(self, tr: Tracks, ex: np.ndarray, ey: np.ndarray, angle_deg: float) -> tuple[np.ndarray, np.ndarray]:
+        """Length and width of each box along and across the road (:func:`box_dims`, the road at
+        ``angle_deg`` to the boxes' axes); NaN for a coasting track (its box is the filter's, not a
+        measurement) and a box cut by the frame's edge."""
+        length, width = box_dims(ex, ey, angle_deg)
         W, H = tr.ctx.width, tr.ctx.height
         x0, y0, x1, y1 = tr.xyxy.T
         cut = (x0 < 1) | (y0 < 1) | (x1 > W - 1) | (y1 > H - 1) | ~tr.measured
         return np.where(cut, np.nan, length), np.where(cut, np.nan, width)
 
     def _oversize(self, ex: np.ndarray, ey: np.ndarray, vx: np.ndarray | None = None,
-                  vy: np.ndarray | None = None) -> np.ndarray:
+                  vy: np.ndarray | None = None, angle_deg: float | None = None) -> np.ndarray:
         """Boxes no vehicle fills: across the road wider than ``max_width_m`` or along it longer than
         ``max_length_m`` (a road within 15 degrees of an image axis: the box is the footprint), else
         larger than the axis-aligned box of a vehicle of those sizes at the road's angle. Near an image
         axis a track moving at 5 km/h or more along the other image axis (a cross street's vehicle at a
         junction) is measured along and across its own travel, not the road's."""
-        cfg, m = self.cfg, self.st.model
-        c, s = abs(math.cos(math.radians(m.angle_deg))), abs(math.sin(math.radians(m.angle_deg)))
-        if near_image_axis(m.angle_deg):
+        cfg = self.cfg
+        a = self.st.model.angle_deg if angle_deg is None else angle_deg  # the road's angle to the boxes' axes
+        c, s = abs(math.cos(math.radians(a))), abs(math.sin(math.radians(a)))
+        if near_image_axis(a):
             along_x = np.full(len(ex), c >= s)  # the road along the image's x axis, or its y axis
             if vx is not None:
                 moving = np.hypot(vx, vy) >= 5.0 / 3.6

@@ -273,7 +273,10 @@ class Tracks:
     else why not, an index into :data:`operators.road.REASONS`) by :mod:`operators.road`.
     ``cls``: the class (:data:`schemas.truth.CLASSES` index) of the detection that measured the track
     this frame, -1 while it coasts (:mod:`operators.kalman`); ``length_m`` / ``width_m``: its box
-    along and across the road, m, NaN where the box cannot tell (:mod:`operators.road`).
+    along and across the road, m, NaN where the box cannot tell (:mod:`operators.road`);
+    ``road_wh_m``: (n, 2) its box's ground extents along the road frame's x and y, m, where the
+    tracker worked in the road frame (``ctx.turn_deg``; None: it did not), where a diagonal vehicle's
+    box is tight (:mod:`operators.kalman`).
     """
 
     ctx: FrameContext
@@ -294,6 +297,7 @@ class Tracks:
     cls: np.ndarray | None = None
     length_m: np.ndarray | None = None
     width_m: np.ndarray | None = None
+    road_wh_m: np.ndarray | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "xyxy", _boxes(self.xyxy))

@@ -412,3 +412,30 @@ def test_one_road_is_one_road(angle, curve):
     logic, out = run(Config(), road_traffic(angle, seconds=60.0, curve=curve, extra=extra))
     rec = logic.record()
     assert rec["learned"] and "roads" not in rec and logic.st.roads == []
+
+
+@pytest.mark.parametrize("angle", [35.0, 45.0])
+def test_the_road_frames_tight_boxes_give_length_and_width_on_a_diagonal_road(angle):
+    """Where the tracker worked in the road frame (``Tracks.road_wh_m``: the box along the turned axes),
+    a 4.5 x 1.8 m vehicle on a road at 35 or 45 degrees gives its length and width, which its loose
+    axis-aligned box cannot (the test above: NaN at 45); a 30 m box is one no vehicle fills."""
+    from dataclasses import replace
+
+    items = road_traffic(angle, seconds=25.0)
+    last = items[-1]
+    c = replace(ctx(last.ctx.t_ns / 1e9 + 0.1, gsd=GSD), turn_deg=-angle)  # the road frame lines the road up
+    W, H = 1000, 600
+    box = np.array([W / 2 - 20, H / 2 - 20, W / 2 + 20, H / 2 + 20])  # the loose frame box: inside the frame
+    probe = Tracks(ctx=c, id=np.array([1, 2]), x_m=np.zeros(2), y_m=np.zeros(2), vx_mps=np.zeros(2), vy_mps=np.zeros(2),
+                   xyxy=np.tile(box, (2, 1)), measured=np.ones(2, bool), speed_kmh=np.zeros(2), heading_deg=np.zeros(2),
+                   road_wh_m=np.array([[4.5, 1.8], [30.0, 2.5]]))
+    _, out = run(Config(), items + [probe])
+    trs, _, _ = split(out)
+    got = trs[-1]
+    assert got.length_m[0] == pytest.approx(4.5, abs=0.2) and got.width_m[0] == pytest.approx(1.8, abs=0.2)
+    assert got.length_m[1] == pytest.approx(30.0, abs=0.5)
+    logic = Config().build(None)
+    for it in items:
+        logic.on_item(it)
+    ex, ey, a, _, _ = logic._extents(probe)
+    assert logic._oversize(ex, ey, np.zeros(2), np.zeros(2), a).tolist() == [False, True]  # 30 m: no vehicle
