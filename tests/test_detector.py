@@ -433,6 +433,51 @@ def test_export_pipeline_looks_each_do_what_they_say_and_are_off_by_default(tmp_
     assert (d.max(2) < 10).mean() > 0.002
 
 
+def test_a_turned_crop_boxes_the_turned_car_or_trains_no_box(tmp_path):
+    pytest.importorskip("torch", reason="training needs the optional 'train' extra (torch); make model installs it")
+    import cv2
+
+    from harpy.detector import train
+
+    for heading in (30, -30, 60, 120, 45, -45, 0, 90):
+        img = np.full((128, 128, 3), 90, np.uint8)
+        outline = cv2.boxPoints(((64, 64), (22.5, 11.25), heading))  # a car of the working size, turned
+        cv2.fillPoly(img, [np.round(outline).astype(np.int32)], (210, 210, 210))
+        lab = np.array([[*outline.min(0), *outline.max(0), 1, 0]], np.float32)  # its label: the axis-aligned box
+        corners = train.car_corners(img, lab)[0]
+        edge = max(corners[1] - corners[0], corners[3] - corners[0], key=np.linalg.norm)  # its long side
+        assert abs((np.degrees(np.arctan2(edge[1], edge[0])) - heading + 90) % 180 - 90) < 3  # the car's heading
+        assert abs(np.linalg.norm(edge) - 22.5) < 1.5
+        for k in range(4):  # turned by the same draws: round the turned car, never looser than round the turned box
+            r0, l_box = train._rotate_look(np.random.default_rng(k), img, lab)
+            r1, l_car = train._rotate_look(np.random.default_rng(k), img, lab, "car")
+            assert np.array_equal(r0, r1)
+            turn = float(np.random.default_rng(k).uniform(-10, 10))  # _rotate_look's first draw
+            R = cv2.getRotationMatrix2D((64, 64), turn, 1.0)
+            turned = outline @ R[:, :2].T + R[:, 2]
+            np.testing.assert_allclose(l_car[0, :4], np.r_[turned.min(0), turned.max(0)], atol=1.5)
+            area = lambda b: (b[0, 2] - b[0, 0]) * (b[0, 3] - b[0, 1])
+            assert area(l_car) <= area(l_box) + 1e-3
+            if heading % 90 and abs(turn) > 3:  # a diagonal car: the box round the turned box is looser
+                assert area(l_car) < 0.9 * area(l_box)
+    # "none": the turned crops train the heatmap, not the boxes; the others keep their box weight
+    img, lab = train.nadir_set(("kit-ais",), _tiny_nadir_set(tmp_path))[0]
+    seen = set()
+    for mode in ("turned", "none"):
+        looks = train.NadirLooks(rotate=0.5, rotate_box=mode)
+        x, h, hw, bt, bw, ct = train.batch(np.random.default_rng(3), [], [], 12, 0.0, [(img, lab)], 1.0, looks=looks)
+        rng, kinds = np.random.default_rng(3), []
+        for _ in range(12):  # the same draws, to see which crops were turned
+            rng.random(); rng.integers(1)
+            info = {}
+            train.augment_nadir(rng, img, lab, looks=looks, info=info)
+            kinds.append(bool(info.get("rotated")))
+        for turned, w in zip(kinds, bw):
+            if w.sum() > 0 or turned:
+                seen.add((mode, turned, bool(w.sum() > 0)))
+    assert ("none", True, True) not in seen and {("none", False, True), ("turned", True, True)} <= seen
+
+
 def test_nadir_parts_of_another_set_are_read_with_square_pixels(tmp_path):
     pytest.importorskip("torch", reason="training needs the optional 'train' extra (torch); make model installs it")
     from harpy.detector import train

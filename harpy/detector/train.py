@@ -231,6 +231,7 @@ class NadirLooks:
     cutout: float = 0.0
     exposure: float = 0.0
     hue: float = 0.0
+    rotate_box: str = "turned"  # a turned crop's boxes: round the turned boxes, round the turned cars, or no box loss
 
     def any(self) -> bool:
         return any(v > 0 for v in (self.export, self.shade, self.hard, *self.pipeline()))
@@ -269,13 +270,60 @@ def _shade(rng, img):
     return np.clip(out, 0, 255).astype(np.uint8)
 
 
-def _rotate_look(rng, img, lab):
-    """``img`` turned by up to 10 degrees about its centre, corners black or grey; boxes round the turned boxes."""
+ROTATE_BOXES = ("turned", "car", "none")  # --nadir-rotate-box: what a turned crop's boxes are (NadirLooks.rotate_box)
+CAR_ASPECT = 0.5  # width over length of a labelled car's box when the car lies along an image axis (KIT AIS: 11.5 / 22.5 px)
+
+
+def car_corners(img, lab, aspect: float = CAR_ASPECT) -> np.ndarray:
+    """The four corners (n, 4, 2) of each labelled car as the rectangle it is, not its axis-aligned box.
+
+    A box whose short side is at most ``aspect`` of its long side holds a car along an image axis:
+    the rectangle is the box. A squarer box holds a car turned by ``a`` off the box's long axis,
+    with ``tan a = (t - aspect) / (1 - t * aspect)`` (``t`` the box's short over long side: the
+    box of an ``L`` x ``aspect * L`` rectangle turned by ``a``), length ``L = long / (cos a +
+    aspect * sin a)``; which diagonal (``+a`` or ``-a``) is read from the image: the sign of the
+    structure tensor's ``sum(gx * gy)`` over the box (a car's long edges dominate it). Where that
+    sign is unclear (under a tenth of the gradient energy) the rectangle is the box, as before."""
+    b = np.asarray(lab, np.float32)[:, :4]
+    box = np.stack([b[:, [0, 1]], b[:, [2, 1]], b[:, [2, 3]], b[:, [0, 3]]], 1).astype(np.float64)
+    grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32) if img.ndim == 3 else img.astype(np.float32)
+    gx, gy = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3)
+    hh, ww = grey.shape
+    for i, (x0, y0, x1, y1) in enumerate(b):
+        w, h = x1 - x0, y1 - y0
+        long_, short = max(w, h), min(w, h)
+        if long_ <= 0 or short / long_ <= aspect:
+            continue
+        t = short / long_
+        a = np.arctan2(t - aspect, 1 - t * aspect)
+        ix0, iy0 = max(0, int(np.floor(x0))), max(0, int(np.floor(y0)))
+        ix1, iy1 = min(ww, int(np.ceil(x1))), min(hh, int(np.ceil(y1)))
+        if ix1 - ix0 < 3 or iy1 - iy0 < 3:
+            continue
+        px, py = gx[iy0:iy1, ix0:ix1].astype(np.float64), gy[iy0:iy1, ix0:ix1].astype(np.float64)
+        s, energy = (px * py).sum(), (px * px + py * py).sum()
+        if energy <= 0 or abs(s) < 0.1 * energy:
+            continue
+        # the car's heading phi: a or -a off x when the box is wider than tall, 90 -+ a off x when taller;
+        # edges along phi give gx * gy of the sign of -sin(2 phi)
+        base = 0.0 if w >= h else np.pi / 2
+        phi = next(p for p in (base + a, base - a) if np.sign(-np.sin(2 * p)) == np.sign(s))
+        length = long_ / (np.cos(a) + aspect * np.sin(a))
+        d = np.array([np.cos(phi), np.sin(phi)]) * length / 2
+        n = np.array([-np.sin(phi), np.cos(phi)]) * aspect * length / 2
+        c = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+        box[i] = [c - d - n, c + d - n, c + d + n, c - d + n]
+    return box
+
+
+def _rotate_look(rng, img, lab, box: str = "turned"):
+    """``img`` turned by up to 10 degrees about its centre, corners black or grey; boxes: ``box`` "turned" (or
+    "none") the boxes round the turned boxes, "car" the boxes round the turned cars (:func:`car_corners`)."""
     h, w = img.shape[:2]
     R = cv2.getRotationMatrix2D((w / 2, h / 2), float(rng.uniform(-10, 10)), 1.0)
     fill = (0, 0, 0) if rng.random() < 0.7 else (PAD_GREY,) * 3
     out = cv2.warpAffine(img, R, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
-    return out, _boxes_after(lab, R)
+    return out, _boxes_after(lab, R, car_corners(img, lab) if box == "car" and len(lab) else None)
 
 
 def _exposure_look(rng, img):
@@ -321,10 +369,13 @@ def _noise_look(rng, img):
     return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
 
 
-def _pipeline_look(rng, looks, img, lab):
-    """:class:`NadirLooks`' export-pipeline looks on a crop, each with its own probability (none drawn when 0)."""
+def _pipeline_look(rng, looks, img, lab, info: dict | None = None):
+    """:class:`NadirLooks`' export-pipeline looks on a crop, each with its own probability (none drawn when 0);
+    ``info["rotated"]`` says whether the crop was turned."""
     if looks.rotate > 0 and rng.random() < looks.rotate:
-        img, lab = _rotate_look(rng, img, lab)
+        img, lab = _rotate_look(rng, img, lab, looks.rotate_box)
+        if info is not None:
+            info["rotated"] = True
     if looks.exposure > 0 and rng.random() < looks.exposure:
         img = _exposure_look(rng, img)
     if looks.hue > 0 and rng.random() < looks.hue:
@@ -357,12 +408,13 @@ def mine_false_detections(model: Path, nadir_data: list, iou: float = 0.2) -> li
     return out
 
 
-def augment_nadir(rng, img, lab, scale_range=(0.85, 1.2), looks: NadirLooks = NadirLooks(), hard=None):
+def augment_nadir(rng, img, lab, scale_range=(0.85, 1.2), looks: NadirLooks = NadirLooks(), hard=None,
+                  info: dict | None = None):
     """A CROP x CROP crop of a large real still: centred on a random vehicle (half the time) or
     anywhere, scaled, turned by quarter turns, flipped; past the image's edge the padding grey.
     Colours jittered as the renders are (:func:`harpy.detector.synth._photometric`, without its
     dusk), four times in five, the margin left grey. ``looks``: :class:`NadirLooks` (``hard``:
-    the still's mined false detections, centres (k, 2))."""
+    the still's mined false detections, centres (k, 2)); ``info``: a dict told ``rotated`` (:func:`_pipeline_look`)."""
     h, w = img.shape[:2]
     if looks.hard > 0 and hard is not None and len(hard) and rng.random() < looks.hard:
         cx, cy = hard[rng.integers(len(hard))] + rng.uniform(-0.3, 0.3, 2) * CROP
@@ -395,15 +447,18 @@ def augment_nadir(rng, img, lab, scale_range=(0.85, 1.2), looks: NadirLooks = Na
         out[inside == 0] = PAD_GREY  # the margin stays the grey inference pads with, whatever the jitter
     lab = _boxes_after(lab, M)
     if any(v > 0 for v in looks.pipeline()):
-        out, lab = _pipeline_look(rng, looks, out, lab)
+        out, lab = _pipeline_look(rng, looks, out, lab, info)
     return out, lab
 
 
-def _boxes_after(lab, M):
+def _boxes_after(lab, M, corners=None):
     """Labels moved by the affine ``M`` into a CROP x CROP crop: clipped; a vehicle mostly cut off
-    (under 60% inside) is ignored (visible 0.3), not a negative; one wholly outside is dropped."""
+    (under 60% inside) is ignored (visible 0.3), not a negative; one wholly outside is dropped.
+    ``corners`` (n, 4, 2): each vehicle's outline to move (default its box's corners)."""
     b = lab[:, :4]
-    corners = np.stack([b[:, [0, 1]], b[:, [2, 1]], b[:, [2, 3]], b[:, [0, 3]]], 1) @ M[:, :2].T + M[:, 2]
+    if corners is None:
+        corners = np.stack([b[:, [0, 1]], b[:, [2, 1]], b[:, [2, 3]], b[:, [0, 3]]], 1)
+    corners = corners @ M[:, :2].T + M[:, 2]
     nb = np.c_[corners.min(1), corners.max(1)]
     area = (nb[:, 2] - nb[:, 0]) * (nb[:, 3] - nb[:, 1])
     cl = np.clip(nb, 0, CROP)
@@ -496,8 +551,9 @@ def batch(rng, synth_data, real_data, n, real_frac, nadir_data=(), nadir_frac=0.
         if nadir_data and rng.random() < nadir_frac:
             k = rng.integers(len(nadir_data))
             img, lab = nadir_data[k]
-            img, lab = augment_nadir(rng, img, lab, looks=looks, hard=hard[k] if hard is not None else None)
-            box_w = nadir_box_weight
+            info = {}
+            img, lab = augment_nadir(rng, img, lab, looks=looks, hard=hard[k] if hard is not None else None, info=info)
+            box_w = 0.0 if info.get("rotated") and looks.rotate_box == "none" else nadir_box_weight
         elif real_data and rng.random() < real_frac / (1.0 - nadir_frac if nadir_data else 1.0):
             img, lab = real_data[rng.integers(len(real_data))]
             img, lab = augment(rng, img, lab, (0.35, 0.8), pad_px, pad_frac)
@@ -708,6 +764,9 @@ def main(argv=None) -> int:
                        ("hue", "a colour cast (channel gains 0.85-1.15)")):
         ap.add_argument(f"--nadir-{name}", type=float, default=0.0, help=f"fraction of the nadir crops given {what}, "
                         "as an export or a user's pipeline treats a still (NadirLooks; default 0)")
+    ap.add_argument("--nadir-rotate-box", choices=ROTATE_BOXES, default="turned", help="a turned crop's boxes "
+                    "(--nadir-rotate): round the turned boxes (default, as an export redraws them), round the turned "
+                    "cars (each car's rectangle read from its box and the image: car_corners), or none (no box loss)")
     ap.add_argument("--init", help="start from these weights (a .pt of this trainer, or an ONNX file it exported) "
                     "instead of random ones")
     ap.add_argument("--pad-frac", type=float, default=0.0, help="fraction of crops given a grey margin, 0-1 (default "
@@ -762,7 +821,8 @@ def main(argv=None) -> int:
         return 2
     print(f"data: {len(syn)} simulator images ({a.plain} plain), {len(real)} CC BY road images, {len(nadir)} real nadir stills "
           f"({sum(len(l) for _, l in nadir)} vehicles) ({time.time() - t0:.0f} s)", flush=True)
-    looks = NadirLooks(a.nadir_export, a.nadir_shade, a.nadir_hard, *(getattr(a, f"nadir_{k}") for k in PIPELINE_LOOKS))
+    looks = NadirLooks(a.nadir_export, a.nadir_shade, a.nadir_hard, *(getattr(a, f"nadir_{k}") for k in PIPELINE_LOOKS),
+                       rotate_box=a.nadir_rotate_box)
     hard = None
     if a.nadir_hard > 0:
         if not nadir or not a.init or Path(a.init).suffix != ".onnx":
@@ -814,6 +874,8 @@ def main(argv=None) -> int:
         for k in ("nadir_export", "nadir_shade", "nadir_hard", *(f"nadir_{k}" for k in PIPELINE_LOOKS)):
             if getattr(a, k):
                 args[k] = getattr(a, k)
+        if a.nadir_rotate and a.nadir_rotate_box != "turned":
+            args["nadir_rotate_box"] = a.nadir_rotate_box
         if hard is not None:
             args["nadir_hard_negatives"] = int(sum(len(c) for c in hard))
         args.update({"nadir_parts": list(parts), "nadir_images": len(nadir),
