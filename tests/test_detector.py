@@ -281,7 +281,7 @@ def test_training_crops_can_be_padded_as_inference_pads_and_the_default_is_uncha
 
 
 def test_the_real_image_model_ships_beside_the_default():
-    """`--detector harpy-real`: the fine-tune on KIT AIS (models/README.md), its training recorded."""
+    """`--detector harpy-real`: the fine-tunes on KIT AIS averaged (models/README.md), its making recorded."""
     import json as _json
 
     from harpy.pipeline import REAL_MODEL, detector_config
@@ -290,9 +290,12 @@ def test_the_real_image_model_ships_beside_the_default():
     assert Path(cfg.model) == REAL_MODEL and REAL_MODEL.exists()
     logic = cfg.build()
     meta = _json.loads(REAL_MODEL.with_suffix(".json").read_text())
-    train = _json.loads(meta["train"])
-    assert train["nadir_parts"] == ["kit-ais"] and train["init"]["sha256"].startswith("9d1ae49f")
-    assert logic is not None
+    soup = _json.loads(meta["train"])["soup"]  # ft2 and ft6 (fine-tuned from ft2) weight by weight, 0.2 / 0.8
+    assert soup["weight"] == 0.8 and soup["a_sha256"].startswith("1044cd46") and soup["b_sha256"].startswith("7e974679")
+    assert soup["a_train"]["nadir_parts"] == ["kit-ais"] and soup["a_train"]["init"]["sha256"].startswith("9d1ae49f")
+    assert soup["b_train"]["nadir_parts"] == ["kit-ais"] and soup["b_train"]["init"]["sha256"] == soup["a_sha256"]
+    file_meta = logic.sess.get_modelmeta().custom_metadata_map
+    assert _json.loads(file_meta["train"]) == _json.loads(meta["train"]) and float(file_meta["score_threshold"]) == 0.4
 
 
 def test_gsd_from_sizes_reads_each_axis_from_its_own_cars():
