@@ -37,6 +37,8 @@ Training data, each batch drawn from three sources in shares given on the comman
   ``--nadir-exposure``, ``--nadir-hue`` what an export or a user's pipeline does to a still
   (salt-and-pepper specks, small rotations with black corners and boxes redrawn round the turned
   ones, black squares, exposure shifts, a colour cast); off by default, drawing nothing.
+  ``--nadir-rotate-box`` says what a turned crop's boxes are: round the turned boxes (default),
+  round the turned cars (:func:`car_corners`), or no box loss at all.
 
 ``../shared/data/aerial-cars`` is never read here: it is the real-image evaluation set (and a
 copy of the same originals, so the KIT AIS scenes in it are trained-on once ``kit-ais`` is).
