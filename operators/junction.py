@@ -46,6 +46,12 @@ per arm, the vehicles entering and leaving, and which arm each one left by:
   after it was last measured and ``link_m`` from there, that drove ``link_drove_m`` (or left by
   an arm) and continues no other (:meth:`Logic._successor`): one vehicle, its crossings those of
   both tracks (each up to its last measurement), counted once in the turns.
+* **Found inside a gate**: a vehicle the detector first finds between an arm's box and its gate
+  (farther than ``born_from_m`` from the centre, inside ``gate_m``, in that arm's strip), whose
+  first ``born_drove_m`` of travel (measured) runs in along the arm, and that no lost track
+  continues, entered by that arm, unseen at its gate: its entry is counted where and when it was
+  first seen (``speed_kmh`` the tracker's speed there). Not one first seen in the first
+  ``born_after_s`` of the flight: it may have crossed its gate before the first frame.
 * **Outputs**: table ``movements`` (a row per gate crossing: ``track_id`` (the track that crossed),
   ``vehicle_id`` (the vehicle's first track: the tracks linked above share it), ``t_ns`` (the sample
   beyond the hysteresis), ``arm``, ``bearing_deg``, ``event`` in/out, ``speed_kmh`` (the
@@ -99,6 +105,11 @@ IN, OUT = 1, -1  # a crossing's event: entered by the arm, left by it
                     "this long before; 0: never"),
     "link_m": Limit(0, 200, unit="m", what="how far from where the lost track was last measured"),
     "link_drove_m": Limit(0, 200, unit="m", what="how far the continuing track drove from where it was born (or it left)"),
+    "born_from_m": Limit(0, 1000, unit="m", what="a track first seen inside an arm's gate farther than this from the centre, "
+                         "driving in, entered by that arm"),
+    "born_drove_m": Limit(0, 200, lo_open=True, unit="m", what="how far such a track drives before its way is judged"),
+    "born_after_s": Limit(0, 600, unit="s", what="such a track first seen this soon after the first frame may have "
+                          "entered before the view began: not counted"),
 }, relations=(
     (lambda c: c.max_learn_s >= c.learn_s, lambda c: f"max_learn_s = {c.max_learn_s!r}: under learn_s {c.learn_s!r}; "
      "give max_learn_s >= learn_s"),
@@ -135,6 +146,9 @@ class Config:
     link_s: float = 3.0
     link_m: float = 12.0
     link_drove_m: float = 5.0
+    born_from_m: float = 12.0
+    born_drove_m: float = 3.0
+    born_after_s: float = 1.0
 
     def build(self, state: "State | None") -> "Logic":
         return Logic(self, state or State())
@@ -162,7 +176,8 @@ class State:
     side: dict = field(default_factory=dict)      # track id -> its side of each arm's gate (+1 beyond, -1 inside, 0)
     # track id -> [last_seen_ns, crossings [[t_ns, arm, event, speed, x, y, track id]], in the statistics once 0/1,
     #              last measured ns, x, y there, first seen ns, x, y there and inside the gates 0/1, continues a track 0/1,
-    #              velocity vx, vy when last measured]
+    #              velocity vx, vy when last measured, the arm it was first seen inside the gate of (0: none),
+    #              whether it then drove in along it (1), not (-1) or is not judged yet (0), its speed when first seen]
     open: dict = field(default_factory=dict)
     counts: dict = field(default_factory=dict)    # window -> {(from_arm, to_arm): vehicles}
     next_window: int = 0                          # the first window not yet written
@@ -342,9 +357,20 @@ class Logic:
                 new = [v if strip[i, k] else 0 for k, v in enumerate(new)]
                 if vid not in st.open:
                     inside = int(bool(1 not in new and math.hypot(rx[i], ry[i]) <= cfg.gate_m))
+                    # first seen on an arm between the box and its gate: the arm it may have come by (decided below)
+                    on = [k for k in range(na) if strip[i, k] and cfg.born_from_m < s[i, k] < cfg.gate_m - cfg.hysteresis_m]
+                    if t - st.t_first < cfg.born_after_s * 1e9:  # in view when filming began: it may have entered before
+                        on = []
                     st.open[vid] = [t, [], 0, t, float(x[i]), float(y[i]), t, float(x[i]), float(y[i]), inside, 0,
-                                    float(vx[i]), float(vy[i])]
+                                    float(vx[i]), float(vy[i]), (on[0] + 1) if inside and len(on) == 1 else 0, 0,
+                                    float(speed[i])]
                 o = st.open[vid]
+                if o[13] and not o[14] and measured[i]:  # its way once it drove born_drove_m: in along that arm, or not
+                    dx, dy = float(x[i]) - o[7], float(y[i]) - o[8]
+                    d = math.hypot(dx, dy)
+                    if d >= cfg.born_drove_m:
+                        k = o[13] - 1
+                        o[14] = 1 if -(dx * ux[k] + dy * uy[k]) >= 0.8 * d else -1
                 o[0] = t
                 o[2] = max(o[2], int(bool(kept[i])))
                 if measured[i]:
@@ -391,13 +417,19 @@ class Logic:
                 st.open.pop(vid)
                 st.side.pop(vid, None)
                 return []
-        _, crossings, kept = st.open.pop(vid)[:3]
+        o = st.open.pop(vid)
+        crossings, kept, t_born, xb, yb, linked = o[1], o[2], o[6], o[7], o[8], o[10]
+        born = o[13] if o[14] > 0 else 0
         st.side.pop(vid, None)
         first_track = crossings[0][6] if crossings else vid  # the vehicle: its first track
         crossings = _net(crossings)
+        first_in = next((k for k, c in enumerate(crossings) if c[2] == IN), None)
+        if born > 0 and not linked and first_in is None and not any(c[1] == born for c in crossings):
+            # first seen between an arm's box and its gate, driving in along it: it came by that arm, unseen at its gate
+            crossings = [[t_born, born, IN, o[15], xb, yb, vid]] + crossings
+            first_in = 0
         if not crossings or not kept:  # a track never in the statistics is no vehicle, wherever it went
             return []
-        first_in = next((k for k, c in enumerate(crossings) if c[2] == IN), None)
         frm = crossings[first_in][1] if first_in is not None else 0
         later = [c for c in crossings[(first_in or 0):] if c[2] == OUT]
         to = later[-1][1] if later else 0

@@ -393,6 +393,65 @@ def test_a_vehicle_lost_in_the_box_is_one_vehicle(coast, junk):
     assert m[1:, 1:].sum() == 0 and m[1:, 0].sum() == m[0, 1:].sum() == len(truth)
 
 
+def found_late(frames, seen_m=22.0, on_the_way_out=False):
+    """The frames with every vehicle's samples dropped until it first comes within ``seen_m`` of the
+    centre (the detector first finds it inside its arm's gate); ``on_the_way_out``: until it is
+    ``seen_m`` from the centre again after passing it (found on its exit arm, driving out)."""
+    seen: set = set()
+    passed: set = set()
+    out = []
+    for f in frames:
+        d = np.hypot(f.x_m - CENTRE[0], f.y_m - CENTRE[1])
+        passed |= set(f.id[d <= 10.0].tolist())
+        if on_the_way_out:
+            seen |= {v for v, dd in zip(f.id.tolist(), d.tolist()) if v in passed and dd >= seen_m}
+        else:
+            seen |= set(f.id[d <= seen_m].tolist())
+        m = np.isin(f.id, list(seen))
+        out.append(Tracks(**{k: (v[m] if isinstance(v, np.ndarray) and v.shape[:1] == (len(f),) else v)
+                             for k, v in f.__dict__.items()}))
+    return out
+
+
+def test_a_vehicle_first_found_inside_its_arm_s_gate_entered_by_that_arm():
+    # the detector finds two thirds of the moving vehicles in the box: a vehicle first found between
+    # its arm's box and gate, driving in along it, came by that arm (before: a movement from nowhere)
+    frames, _ = junction_traffic(INTERSECTION, VOLUMES4, intersection_path)
+    cfg = Config(mode="on", approaches_deg=tuple(INTERSECTION), centre_m=CENTRE)
+    logic, out = run(cfg, found_late(frames))
+    m = turn_matrix(out, 4)
+    assert m[1:, 1:].tolist() == VOLUMES4 and m[0].sum() == m[:, 0].sum() == 0
+    assert [a["entered"] for a in logic.record()["arms"]] == [sum(r) for r in VOLUMES4]
+    mv = table(out, "movements")
+    assert np.all(mv["speed_kmh"][mv["event"] == "in"] == pytest.approx(36.0))  # the speed it was found at
+    # found in the box (nearer the centre than born_from_m): which arm it came by is not known
+    want_out = np.array(VOLUMES4).sum(0).tolist()
+    m = turn_matrix(run(cfg, found_late(frames, seen_m=10.0))[1], 4)
+    assert m[1:].sum() == 0 and m[0, 1:].tolist() == want_out
+    # found inside a gate driving out along that arm (on its exit lane): it entered by none
+    m = turn_matrix(run(cfg, found_late(frames, seen_m=20.0, on_the_way_out=True))[1], 4)
+    assert m[1:].sum() == 0 and m[0, 1:].tolist() == want_out
+
+
+def test_a_vehicle_inside_a_gate_when_filming_began_is_not_counted_entering():
+    # in view inside its arm's gate in the first frames, it may have crossed the gate before the
+    # first frame (the truth has no crossing of it either): not counted entering
+    frames, _ = junction_traffic(INTERSECTION, VOLUMES4, intersection_path)
+    u = _unit(INTERSECTION[0])
+    start = np.array(CENTRE) + 20.0 * u + LANE_M * np.array([-u[1], u[0]])  # 20 m out on arm 1's way in
+    first = []
+    for k, f in enumerate(frames[:25]):  # driving in at 10 m/s, lost at the centre
+        p = start - 1.0 * k * u
+        g = frame(k / 10, np.r_[1, f.id], np.r_[p[0], f.x_m], np.r_[p[1], f.y_m], np.r_[-10 * u[0], f.vx_mps],
+                  np.r_[-10 * u[1], f.vy_mps])
+        first.append(Tracks(**{**g.__dict__, "road": np.zeros(len(g), np.int8)}))
+    kw = dict(mode="on", approaches_deg=tuple(INTERSECTION), centre_m=CENTRE)
+    m = turn_matrix(run(Config(**kw), first + frames[25:])[1], 4)
+    assert m[1:, 1:].tolist() == VOLUMES4 and m[1, 0] == 0
+    m = turn_matrix(run(Config(**kw, born_after_s=0.0), first + frames[25:])[1], 4)
+    assert m[1:, 1:].tolist() == VOLUMES4 and m[1, 0] == 1  # counted, were it first seen later
+
+
 def test_a_track_found_again_is_not_continued():
     # a vehicle whose track misses a second and is measured again is not lost: a track born beside
     # it meanwhile (a fragment of it) does not take its crossings
