@@ -50,8 +50,10 @@ per arm, the vehicles entering and leaving, and which arm each one left by:
   (farther than ``born_from_m`` from the centre, inside ``gate_m``, in that arm's strip), whose
   first ``born_drove_m`` of travel (measured) runs in along the arm, and that no lost track
   continues, entered by that arm, unseen at its gate: its entry is counted where and when it was
-  first seen (``speed_kmh`` the tracker's speed there). Not one first seen in the first
-  ``born_after_s`` of the flight: it may have crossed its gate before the first frame.
+  first seen (``speed_kmh`` the tracker's speed there). Likewise a vehicle first found just beyond
+  an arm's gate (at most ``born_beyond_m`` past it), driving out along the arm, and never crossing a
+  gate: it left by that arm (lost before its gate, found after it). Neither for one first seen in
+  the first ``born_after_s`` of the flight: it may have crossed its gate before the first frame.
 * **Outputs**: table ``movements`` (a row per gate crossing: ``track_id`` (the track that crossed),
   ``vehicle_id`` (the vehicle's first track: the tracks linked above share it), ``t_ns`` (the sample
   beyond the hysteresis), ``arm``, ``bearing_deg``, ``event`` in/out, ``speed_kmh`` (the
@@ -108,6 +110,8 @@ IN, OUT = 1, -1  # a crossing's event: entered by the arm, left by it
     "born_from_m": Limit(0, 1000, unit="m", what="a track first seen inside an arm's gate farther than this from the centre, "
                          "driving in, entered by that arm"),
     "born_drove_m": Limit(0, 200, lo_open=True, unit="m", what="how far such a track drives before its way is judged"),
+    "born_beyond_m": Limit(0, 1000, unit="m", what="a track first seen at most this far beyond an arm's gate, driving "
+                           "out, left by that arm; 0: never"),
     "born_after_s": Limit(0, 600, unit="s", what="such a track first seen this soon after the first frame may have "
                           "entered before the view began: not counted"),
 }, relations=(
@@ -148,6 +152,7 @@ class Config:
     link_drove_m: float = 5.0
     born_from_m: float = 12.0
     born_drove_m: float = 3.0
+    born_beyond_m: float = 10.0
     born_after_s: float = 1.0
 
     def build(self, state: "State | None") -> "Logic":
@@ -176,8 +181,9 @@ class State:
     side: dict = field(default_factory=dict)      # track id -> its side of each arm's gate (+1 beyond, -1 inside, 0)
     # track id -> [last_seen_ns, crossings [[t_ns, arm, event, speed, x, y, track id]], in the statistics once 0/1,
     #              last measured ns, x, y there, first seen ns, x, y there and inside the gates 0/1, continues a track 0/1,
-    #              velocity vx, vy when last measured, the arm it was first seen inside the gate of (0: none),
-    #              whether it then drove in along it (1), not (-1) or is not judged yet (0), its speed when first seen]
+    #              velocity vx, vy when last measured, the arm it was first seen inside the gate of (+ its number)
+    #              or just beyond it (- its number; 0: neither), whether it then drove in (out) along it (1), not (-1)
+    #              or is not judged yet (0), its speed when first seen]
     open: dict = field(default_factory=dict)
     counts: dict = field(default_factory=dict)    # window -> {(from_arm, to_arm): vehicles}
     next_window: int = 0                          # the first window not yet written
@@ -357,20 +363,23 @@ class Logic:
                 new = [v if strip[i, k] else 0 for k, v in enumerate(new)]
                 if vid not in st.open:
                     inside = int(bool(1 not in new and math.hypot(rx[i], ry[i]) <= cfg.gate_m))
-                    # first seen on an arm between the box and its gate: the arm it may have come by (decided below)
+                    # first seen on an arm between the box and its gate: the arm it may have come by (+ its number);
+                    # just beyond the gate: the arm it may have left by (- its number); decided below
                     on = [k for k in range(na) if strip[i, k] and cfg.born_from_m < s[i, k] < cfg.gate_m - cfg.hysteresis_m]
-                    if t - st.t_first < cfg.born_after_s * 1e9:  # in view when filming began: it may have entered before
-                        on = []
+                    off = [k for k in range(na) if strip[i, k] and
+                           cfg.gate_m + cfg.hysteresis_m < s[i, k] < cfg.gate_m + cfg.hysteresis_m + cfg.born_beyond_m]
+                    arm = (on[0] + 1) if inside and len(on) == 1 else -(off[0] + 1) if len(off) == 1 and not on else 0
+                    if t - st.t_first < cfg.born_after_s * 1e9:  # in view when filming began: it may have crossed before
+                        arm = 0
                     st.open[vid] = [t, [], 0, t, float(x[i]), float(y[i]), t, float(x[i]), float(y[i]), inside, 0,
-                                    float(vx[i]), float(vy[i]), (on[0] + 1) if inside and len(on) == 1 else 0, 0,
-                                    float(speed[i])]
+                                    float(vx[i]), float(vy[i]), arm, 0, float(speed[i])]
                 o = st.open[vid]
-                if o[13] and not o[14] and measured[i]:  # its way once it drove born_drove_m: in along that arm, or not
+                if o[13] and not o[14] and measured[i]:  # its way once it drove born_drove_m: in (out) along that arm, or not
                     dx, dy = float(x[i]) - o[7], float(y[i]) - o[8]
                     d = math.hypot(dx, dy)
                     if d >= cfg.born_drove_m:
-                        k = o[13] - 1
-                        o[14] = 1 if -(dx * ux[k] + dy * uy[k]) >= 0.8 * d else -1
+                        k = abs(o[13]) - 1
+                        o[14] = 1 if -math.copysign(1.0, o[13]) * (dx * ux[k] + dy * uy[k]) >= 0.8 * d else -1
                 o[0] = t
                 o[2] = max(o[2], int(bool(kept[i])))
                 if measured[i]:
@@ -428,6 +437,9 @@ class Logic:
             # first seen between an arm's box and its gate, driving in along it: it came by that arm, unseen at its gate
             crossings = [[t_born, born, IN, o[15], xb, yb, vid]] + crossings
             first_in = 0
+        elif born < 0 and not crossings:
+            # first seen just beyond an arm's gate, driving out along it (and never back): it left by that arm
+            crossings = [[t_born, -born, OUT, o[15], xb, yb, vid]]
         if not crossings or not kept:  # a track never in the statistics is no vehicle, wherever it went
             return []
         frm = crossings[first_in][1] if first_in is not None else 0

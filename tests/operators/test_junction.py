@@ -415,7 +415,8 @@ def found_late(frames, seen_m=22.0, on_the_way_out=False):
 
 def test_a_vehicle_first_found_inside_its_arm_s_gate_entered_by_that_arm():
     # the detector finds two thirds of the moving vehicles in the box: a vehicle first found between
-    # its arm's box and gate, driving in along it, came by that arm (before: a movement from nowhere)
+    # its arm's box and gate, driving in along it, came by that arm (before: a movement from nowhere);
+    # one first found just beyond its exit arm's gate, driving out, left by that arm
     frames, _ = junction_traffic(INTERSECTION, VOLUMES4, intersection_path)
     cfg = Config(mode="on", approaches_deg=tuple(INTERSECTION), centre_m=CENTRE)
     logic, out = run(cfg, found_late(frames))
@@ -431,6 +432,14 @@ def test_a_vehicle_first_found_inside_its_arm_s_gate_entered_by_that_arm():
     # found inside a gate driving out along that arm (on its exit lane): it entered by none
     m = turn_matrix(run(cfg, found_late(frames, seen_m=20.0, on_the_way_out=True))[1], 4)
     assert m[1:].sum() == 0 and m[0, 1:].tolist() == want_out
+    # first found just beyond its exit arm's gate, driving out: it left by that arm (before: no row at all)
+    logic, out = run(cfg, found_late(frames, seen_m=32.0, on_the_way_out=True))
+    m = turn_matrix(out, 4)
+    assert m[1:].sum() == 0 and m[0, 1:].tolist() == want_out
+    assert [a["left"] for a in logic.record()["arms"]] == want_out
+    m = turn_matrix(run(Config(mode="on", approaches_deg=tuple(INTERSECTION), centre_m=CENTRE, born_beyond_m=0.0),
+                        found_late(frames, seen_m=32.0, on_the_way_out=True))[1], 4)
+    assert m.sum() == 0
 
 
 def test_a_vehicle_inside_a_gate_when_filming_began_is_not_counted_entering():
