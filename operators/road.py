@@ -42,7 +42,9 @@ where traffic actually drives, and keeps out of the statistics what is not on it
   lane" (between lanes while changing, on the shoulder, before any lane was learned). Frozen once
   learned, so a lane number means one thing all flight. A direction too few of whose vehicles
   moved while learning (a red light) gets its lanes later, from its samples along the axis, once
-  it has ``min_lane_samples`` of them (:meth:`Logic._lanes_later`).
+  it has ``min_lane_samples`` of them (:meth:`Logic._lanes_later`); a lane first driven after the
+  road was learned, beside its lanes, widens the carriageway's lanes' band (below) without a lane
+  number (:meth:`Logic._band_later`).
 * **The carriageway**: a grid (``grid_m`` cells) in road coordinates counting the samples of
   moving tracks, in two layers: motion along the axis, and motion across it (side streets). A
   layer is widened by ``margin_m`` across its motion and ``reach_m`` along it, so a lane seen
@@ -265,6 +267,9 @@ class State:
     cand: list = field(default_factory=list)           # teaching samples along no road's axis yet (bounded), as ``learn``
     next_road_ns: int = 0                              # when the candidates are next looked at for a road (each 1 s)
     lane_cand: dict = field(default_factory=dict)      # "road index +/-" -> [offset, id] rows of a direction with no lanes yet
+    band_cand: list = field(default_factory=list)      # one road: [offset, id, direction] rows of its newest teaching samples along it
+    band_lanes: list = field(default_factory=list)     # one road: lanes driven since it was learned, beside its lanes (the band only)
+    next_band_ns: int = 0                              # when band_cand is next looked at (each 1 s)
 
 
 def _axial_angle(vx: np.ndarray, vy: np.ndarray) -> float:
@@ -704,6 +709,48 @@ class Logic:
             else:
                 st.lane_cand[key] = [rows]
 
+    def _band_later(self, x, y, vx, vy, ids, t: int) -> None:
+        """One road: a lane driven after the road was learned (its lanes came from the vehicles of
+        the first ``learn_s``: a lane that was empty or stood at red then) widens the lanes' band of
+        :meth:`_carriageway`, where it lies beside the band (its centre within twice
+        ``min_lane_gap_m`` of a lane's) and ``min_lane_tracks`` tracks drove it; its lane number stays
+        0 (lanes are frozen). From the newest 5,000 teaching samples along the axis, looked at once a
+        second. A junction's roads are not cut to a band: nothing to do there."""
+        st, cfg = self.st, self.cfg
+        m = st.model
+        if st.roads or not m.lanes or not len(x):
+            return
+        head = np.degrees(np.arctan2(vy, vx)) % 180.0
+        sel = _axial_gap(head, m.angle_deg) <= cfg.min_road_sep_deg / 2  # along it, not turning
+        if sel.any():
+            along, across = road_coords(x[sel], y[sel], m.angle_deg)
+            va, _ = road_coords(vx[sel], vy[sel], m.angle_deg)
+            rows = np.stack([across - np.polyval(m.centreline, along), ids[sel].astype(float), np.sign(va)], 1)
+            st.band_cand = [np.concatenate(st.band_cand + [rows])[-5000:]]
+        if t < st.next_band_ns or not st.band_cand:
+            return
+        st.next_band_ns = t + 1_000_000_000
+        rows = st.band_cand[0]
+        known = [c for cs in m.lanes.values() for c in cs]
+        found = []
+        for d in (1, -1):
+            r = rows[rows[:, 2] == d]
+            if len(r) >= cfg.min_lane_tracks:
+                found += self._peaks(r[:, 0], r[:, 1], d)
+        found = [c for c in found if min(abs(c - k) for k in known) > cfg.min_lane_gap_m / 2]
+        extra: list[float] = []
+        grew = True
+        while grew:  # beside the band: next to a lane of the road, or to one found so
+            grew = False
+            for c in found:
+                if c not in extra and min(abs(c - k) for k in known + extra) <= 2 * cfg.min_lane_gap_m:
+                    extra.append(c)
+                    grew = True
+        extra = sorted(set(st.band_lanes) | set(round(c, 3) for c in extra))  # a lane once driven stays one
+        if extra != st.band_lanes:
+            st.band_lanes = extra
+            self._mask.pop(0, None)
+
     def _grow(self, t: int) -> None:
         """Once a second of log time: the candidates looked at for another road (:func:`_new_roads`)."""
         st = self.st
@@ -774,6 +821,7 @@ class Logic:
         st, g = self.st, self.cfg.grid_m
         self._collect(x, y, vx, vy, ids, t)
         self._lanes_later(x, y, vx, vy, ids)
+        self._band_later(x, y, vx, vy, ids, int(np.max(t)) if np.size(t) else 0)
         px, py, pvx, pvy, pid = [], [], [], [], []
         for k, (vid, xk, yk, tk) in enumerate(zip(ids.tolist(), x.tolist(), y.tolist(), np.broadcast_to(t, x.shape).tolist())):
             last = st.taught.get(vid)
@@ -842,8 +890,9 @@ class Logic:
     def _carriageway(self, k: int = 0) -> np.ndarray:
         """The learned grid widened: ``reach_m`` along each layer's motion, ``margin_m`` across it;
         motion along the axis counts only within the lanes' band (the outer lanes' centres and
-        ``max_lane_offset_m`` + ``margin_m``): a tracker sliding along a row of solar panels on a
-        roof moves like traffic, but not where the road's lanes are."""
+        ``max_lane_offset_m`` + ``margin_m``; the lanes learned, and those driven since beside them:
+        :meth:`_band_later`): a tracker sliding along a row of solar panels on a roof moves like
+        traffic, but not where the road's lanes are."""
         if k not in self._mask:
             from scipy.ndimage import maximum_filter
 
@@ -853,6 +902,7 @@ class Logic:
             w = max(0, int(round(cfg.margin_m / cfg.grid_m)))
             centres = [c for cs in m.lanes.values() for c in cs]
             if centres and not self.st.roads:  # a junction's roads: their lanes are learned from a few vehicles each
+                centres += self.st.band_lanes  # lanes driven since, beside them (_band_later)
                 half = cfg.max_lane_offset_m + cfg.margin_m
                 off = m.grid_origin[1] + (np.arange(m.grid_shape[1]) + 0.5) * cfg.grid_m
                 band = (off >= min(centres) - half) & (off <= max(centres) + half)

@@ -412,3 +412,25 @@ def test_one_road_is_one_road(angle, curve):
     logic, out = run(Config(), road_traffic(angle, seconds=60.0, curve=curve, extra=extra))
     rec = logic.record()
     assert rec["learned"] and "roads" not in rec and logic.st.roads == []
+
+
+@pytest.mark.parametrize("offset,joins", [(-9.0, True), (-16.0, False)])
+def test_a_lane_first_driven_after_learning_widens_the_band_only_beside_the_road(offset, joins):
+    # one road, its lanes learned in the first 20 s; from 30 s vehicles drive a lane nobody drove
+    # then (empty, or at red while the road was learned: the crossroads' outer lanes). Beside the
+    # road's lanes (-9 m: one lane out) it is carriageway once min_lane_tracks vehicles drove it,
+    # its lane number 0 (lanes are frozen); 16 m out (past a pavement: a tracker sliding along a
+    # roof's panels moves like traffic too) it stays off the carriageway
+    def extra(t):
+        js = [j for j in range(int(t // 2) + 1) if 2 * j >= 30 and abs(-140 + 25 * (t - 2 * j)) <= 140]
+        return ([9000 + j for j in js], [-140 + 25 * (t - 2 * j) for j in js], [offset] * len(js), [25.0] * len(js),
+                [0.0] * len(js))
+    logic, out = run(Config(), road_traffic(0.0, seconds=80.0, lanes=(-5.4, -1.8), extra=extra))
+    trs, _, _ = split(out)
+    rec = logic.record()
+    assert rec["lanes"]["+1"] == pytest.approx([-5.4, -1.8], abs=0.2) and "roads" not in rec  # lanes frozen
+    late = [(r, ln) for tr in trs if tr.ctx.t_ns >= 50e9 for i, r, ln in zip(tr.id.tolist(), tr.road.tolist(), tr.lane.tolist())
+            if i >= 9000]
+    assert late and all(ln == 0 for _, ln in late)
+    kept = np.mean([r == 0 for r, _ in late])
+    assert kept == 1.0 if joins else kept == 0.0
