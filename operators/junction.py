@@ -49,7 +49,9 @@ per arm, the vehicles entering and leaving, and which arm each one left by:
 * **Found inside a gate**: a vehicle the detector first finds between an arm's box and its gate
   (farther than ``born_from_m`` from the centre, inside ``gate_m``, in that arm's strip), whose
   first ``born_drove_m`` of travel (measured) runs in along the arm, and that no lost track
-  continues, entered by that arm, unseen at its gate: its entry is counted where and when it was
+  continues or may still continue (one that entered, is still coasting, and was last measured
+  within ``link_s`` and ``link_m`` of where this one was born: :meth:`Logic._may_continue`), entered
+  by that arm, unseen at its gate: its entry is counted where and when it was
   first seen (``speed_kmh`` the tracker's speed there). Likewise a vehicle first found just beyond
   an arm's gate (at most ``born_beyond_m`` past it), driving out along the arm, and never crossing a
   gate: it left by that arm (lost before its gate, found after it). Neither for one first seen in
@@ -413,6 +415,21 @@ class Logic:
                 best = (d, sid)
         return None if best is None else best[1]
 
+    def _may_continue(self, o: list) -> bool:
+        """Could the track of record ``o`` (born inside the gates) continue a track still open that
+        entered and has not left (:meth:`_successor`'s time and place)? Then that track's end will
+        say (it still coasts): its entry is that vehicle's, not one to infer."""
+        cfg, st = self.cfg, self.st
+        if not cfg.link_s:
+            return False
+        for p in st.open.values():
+            if p is o or not p[1] or not p[3] < o[6] <= p[3] + cfg.link_s * 1e9 or not _dangling(p[1]):
+                continue
+            dt = (o[6] - p[3]) / 1e9
+            if math.hypot(o[7] - p[4] - p[11] * dt, o[8] - p[5] - p[12] * dt) <= cfg.link_m:
+                return True
+        return False
+
     def _finish(self, vid: int) -> list:
         """A vehicle whose track ended: its crossings as rows, its turn counted."""
         st, cfg = self.st, self.cfg
@@ -433,7 +450,8 @@ class Logic:
         first_track = crossings[0][6] if crossings else vid  # the vehicle: its first track
         crossings = _net(crossings)
         first_in = next((k for k, c in enumerate(crossings) if c[2] == IN), None)
-        if born > 0 and not linked and first_in is None and not any(c[1] == born for c in crossings):
+        if born > 0 and not linked and first_in is None and not any(c[1] == born for c in crossings) \
+                and not self._may_continue(o):
             # first seen between an arm's box and its gate, driving in along it: it came by that arm, unseen at its gate
             crossings = [[t_born, born, IN, o[15], xb, yb, vid]] + crossings
             first_in = 0

@@ -651,3 +651,31 @@ def test_the_road_step_with_a_junction_s_roads_resumes_to_the_same_output():
     ta, tb = [t for t in a if isinstance(t, Tracks)], [t for t in b if isinstance(t, Tracks)]
     assert [t.road.tolist() + t.lane.tolist() for t in ta] == [t.road.tolist() + t.lane.tolist() for t in tb]
     assert logic.record() == whole.record()
+
+
+def test_a_track_found_inside_while_the_lost_one_still_coasts_is_not_a_second_entry():
+    # the tracker coasts a lost vehicle's track (unmeasured) 3 s; a short track found meanwhile
+    # 22 m out drives in and ends before it: it may continue the coasting track, so its entry is
+    # not inferred (the coasting track's own entry counts, once)
+    frames, truth = junction_traffic(T_JUNCTION, VOLUMES_T, intersection_path)
+    lost: dict[int, tuple] = {}
+    out = []
+    for k, f in enumerate(frames):
+        d = np.hypot(f.x_m - CENTRE[0], f.y_m - CENTRE[1])
+        rows = []
+        for i, vid in enumerate(f.id.tolist()):
+            if vid not in lost and d[i] <= 25.0:
+                lost[vid] = (k, f.x_m[i], f.y_m[i])
+            if vid not in lost:
+                rows.append((vid, f.x_m[i], f.y_m[i], f.vx_mps[i], f.vy_mps[i], True))
+            elif k - lost[vid][0] < 30:  # the lost track coasting where it was lost
+                rows.append((vid, lost[vid][1], lost[vid][2], 0.0, 0.0, False))
+            if vid in lost and 2 <= k - lost[vid][0] < 9:  # found again 1-7 m on, for 0.7 s
+                rows.append((vid + 50_000, f.x_m[i], f.y_m[i], f.vx_mps[i], f.vy_mps[i], True))
+        rows.sort()
+        tr = frame(k / 10, *[[r[j] for r in rows] for j in range(5)], measured=[r[5] for r in rows])
+        out.append(Tracks(**{**tr.__dict__, "road": np.zeros(len(rows), np.int8)}))
+    logic, res = run(Config(mode="on", approaches_deg=tuple(T_JUNCTION), centre_m=CENTRE), out)
+    assert [a["entered"] for a in logic.record()["arms"]] == [sum(r) for r in VOLUMES_T]
+    m = turn_matrix(res, 3)
+    assert m[1:, 0].tolist() == [sum(r) for r in VOLUMES_T] and m[0].sum() == 0
