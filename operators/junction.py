@@ -46,6 +46,16 @@ per arm, the vehicles entering and leaving, and which arm each one left by:
   after it was last measured and ``link_m`` from there, that drove ``link_drove_m`` (or left by
   an arm) and continues no other (:meth:`Logic._successor`): one vehicle, its crossings those of
   both tracks (each up to its last measurement), counted once in the turns.
+* **Found inside a gate**: a vehicle the detector first finds between an arm's box and its gate
+  (farther than ``born_from_m`` from the centre, inside ``gate_m``, in that arm's strip), whose
+  first ``born_drove_m`` of travel (measured) runs in along the arm, and that no lost track
+  continues or may still continue (one that entered, is still coasting, and was last measured
+  within ``link_s`` and ``link_m`` of where this one was born: :meth:`Logic._may_continue`), entered
+  by that arm, unseen at its gate: its entry is counted where and when it was
+  first seen (``speed_kmh`` the tracker's speed there). Likewise a vehicle first found just beyond
+  an arm's gate (at most ``born_beyond_m`` past it), driving out along the arm, and never crossing a
+  gate: it left by that arm (lost before its gate, found after it). Neither for one first seen in
+  the first ``born_after_s`` of the flight: it may have crossed its gate before the first frame.
 * **Outputs**: table ``movements`` (a row per gate crossing: ``track_id`` (the track that crossed),
   ``vehicle_id`` (the vehicle's first track: the tracks linked above share it), ``t_ns`` (the sample
   beyond the hysteresis), ``arm``, ``bearing_deg``, ``event`` in/out, ``speed_kmh`` (the
@@ -99,6 +109,13 @@ IN, OUT = 1, -1  # a crossing's event: entered by the arm, left by it
                     "this long before; 0: never"),
     "link_m": Limit(0, 200, unit="m", what="how far from where the lost track was last measured"),
     "link_drove_m": Limit(0, 200, unit="m", what="how far the continuing track drove from where it was born (or it left)"),
+    "born_from_m": Limit(0, 1000, unit="m", what="a track first seen inside an arm's gate farther than this from the centre, "
+                         "driving in, entered by that arm"),
+    "born_drove_m": Limit(0, 200, lo_open=True, unit="m", what="how far such a track drives before its way is judged"),
+    "born_beyond_m": Limit(0, 1000, unit="m", what="a track first seen at most this far beyond an arm's gate, driving "
+                           "out, left by that arm; 0: never"),
+    "born_after_s": Limit(0, 600, unit="s", what="such a track first seen this soon after the first frame may have "
+                          "entered before the view began: not counted"),
 }, relations=(
     (lambda c: c.max_learn_s >= c.learn_s, lambda c: f"max_learn_s = {c.max_learn_s!r}: under learn_s {c.learn_s!r}; "
      "give max_learn_s >= learn_s"),
@@ -135,6 +152,10 @@ class Config:
     link_s: float = 3.0
     link_m: float = 12.0
     link_drove_m: float = 5.0
+    born_from_m: float = 12.0
+    born_drove_m: float = 3.0
+    born_beyond_m: float = 10.0
+    born_after_s: float = 1.0
 
     def build(self, state: "State | None") -> "Logic":
         return Logic(self, state or State())
@@ -162,7 +183,9 @@ class State:
     side: dict = field(default_factory=dict)      # track id -> its side of each arm's gate (+1 beyond, -1 inside, 0)
     # track id -> [last_seen_ns, crossings [[t_ns, arm, event, speed, x, y, track id]], in the statistics once 0/1,
     #              last measured ns, x, y there, first seen ns, x, y there and inside the gates 0/1, continues a track 0/1,
-    #              velocity vx, vy when last measured]
+    #              velocity vx, vy when last measured, the arm it was first seen inside the gate of (+ its number)
+    #              or just beyond it (- its number; 0: neither), whether it then drove in (out) along it (1), not (-1)
+    #              or is not judged yet (0), its speed when first seen]
     open: dict = field(default_factory=dict)
     counts: dict = field(default_factory=dict)    # window -> {(from_arm, to_arm): vehicles}
     next_window: int = 0                          # the first window not yet written
@@ -342,9 +365,23 @@ class Logic:
                 new = [v if strip[i, k] else 0 for k, v in enumerate(new)]
                 if vid not in st.open:
                     inside = int(bool(1 not in new and math.hypot(rx[i], ry[i]) <= cfg.gate_m))
+                    # first seen on an arm between the box and its gate: the arm it may have come by (+ its number);
+                    # just beyond the gate: the arm it may have left by (- its number); decided below
+                    on = [k for k in range(na) if strip[i, k] and cfg.born_from_m < s[i, k] < cfg.gate_m - cfg.hysteresis_m]
+                    off = [k for k in range(na) if strip[i, k] and
+                           cfg.gate_m + cfg.hysteresis_m < s[i, k] < cfg.gate_m + cfg.hysteresis_m + cfg.born_beyond_m]
+                    arm = (on[0] + 1) if inside and len(on) == 1 else -(off[0] + 1) if len(off) == 1 and not on else 0
+                    if t - st.t_first < cfg.born_after_s * 1e9:  # in view when filming began: it may have crossed before
+                        arm = 0
                     st.open[vid] = [t, [], 0, t, float(x[i]), float(y[i]), t, float(x[i]), float(y[i]), inside, 0,
-                                    float(vx[i]), float(vy[i])]
+                                    float(vx[i]), float(vy[i]), arm, 0, float(speed[i])]
                 o = st.open[vid]
+                if o[13] and not o[14] and measured[i]:  # its way once it drove born_drove_m: in (out) along that arm, or not
+                    dx, dy = float(x[i]) - o[7], float(y[i]) - o[8]
+                    d = math.hypot(dx, dy)
+                    if d >= cfg.born_drove_m:
+                        k = abs(o[13]) - 1
+                        o[14] = 1 if -math.copysign(1.0, o[13]) * (dx * ux[k] + dy * uy[k]) >= 0.8 * d else -1
                 o[0] = t
                 o[2] = max(o[2], int(bool(kept[i])))
                 if measured[i]:
@@ -378,6 +415,21 @@ class Logic:
                 best = (d, sid)
         return None if best is None else best[1]
 
+    def _may_continue(self, o: list) -> bool:
+        """Could the track of record ``o`` (born inside the gates) continue a track still open that
+        entered and has not left (:meth:`_successor`'s time and place)? Then that track's end will
+        say (it still coasts): its entry is that vehicle's, not one to infer."""
+        cfg, st = self.cfg, self.st
+        if not cfg.link_s:
+            return False
+        for p in st.open.values():
+            if p is o or not p[1] or not p[3] < o[6] <= p[3] + cfg.link_s * 1e9 or not _dangling(p[1]):
+                continue
+            dt = (o[6] - p[3]) / 1e9
+            if math.hypot(o[7] - p[4] - p[11] * dt, o[8] - p[5] - p[12] * dt) <= cfg.link_m:
+                return True
+        return False
+
     def _finish(self, vid: int) -> list:
         """A vehicle whose track ended: its crossings as rows, its turn counted."""
         st, cfg = self.st, self.cfg
@@ -391,13 +443,23 @@ class Logic:
                 st.open.pop(vid)
                 st.side.pop(vid, None)
                 return []
-        _, crossings, kept = st.open.pop(vid)[:3]
+        o = st.open.pop(vid)
+        crossings, kept, t_born, xb, yb, linked = o[1], o[2], o[6], o[7], o[8], o[10]
+        born = o[13] if o[14] > 0 else 0
         st.side.pop(vid, None)
         first_track = crossings[0][6] if crossings else vid  # the vehicle: its first track
         crossings = _net(crossings)
+        first_in = next((k for k, c in enumerate(crossings) if c[2] == IN), None)
+        if born > 0 and not linked and first_in is None and not any(c[1] == born for c in crossings) \
+                and not self._may_continue(o):
+            # first seen between an arm's box and its gate, driving in along it: it came by that arm, unseen at its gate
+            crossings = [[t_born, born, IN, o[15], xb, yb, vid]] + crossings
+            first_in = 0
+        elif born < 0 and not crossings:
+            # first seen just beyond an arm's gate, driving out along it (and never back): it left by that arm
+            crossings = [[t_born, -born, OUT, o[15], xb, yb, vid]]
         if not crossings or not kept:  # a track never in the statistics is no vehicle, wherever it went
             return []
-        first_in = next((k for k, c in enumerate(crossings) if c[2] == IN), None)
         frm = crossings[first_in][1] if first_in is not None else 0
         later = [c for c in crossings[(first_in or 0):] if c[2] == OUT]
         to = later[-1][1] if later else 0
