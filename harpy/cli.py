@@ -439,6 +439,8 @@ def _run_sharded(a) -> int:
         msg += (f"; FD best fit {fd['best']}: free-flow {fd['free_flow_speed_kmh']:.1f} km/h, capacity "
                 f"{fd['capacity_vph']:.0f} veh/h at {fd['critical_density_vpkm']:.1f} veh/km")
     print(msg)
+    if (rec.get("road_frame") or {}).get("warning"):
+        print(f"harpy run: warning: {a.out}: {rec['road_frame']['warning']}", file=sys.stderr)
     for topic, schema in sorted(rec["unknown_topics"].items()):
         print(f"harpy run: {a.log}: unknown topic {escape(topic)} ({escape(schema)}) ignored", file=sys.stderr)
     return 0

@@ -540,7 +540,8 @@ def run_sharded(log: str | Path, out_dir: str | Path, cfg, shards: int, workers:
         "shards": {**plan, "joined_at_seams": j["joined_at_seams"]},
         "frames": j["frames"], "unknown_topics": dict(sorted(unknown.items())),
         "road": last["road"], **({"junction": last["junction"]} if "junction" in last else {}),
-        "tracks_left_out": j["tracks_left_out"], "geo": first["geo"], "frame_px": first["frame_px"],
+        "tracks_left_out": j["tracks_left_out"], "geo": first["geo"],
+        **({"road_frame": last["road_frame"]} if "road_frame" in last else {}), "frame_px": first["frame_px"],
         "versions": _versions(), "status": "ok", "error": None,
     }
     if cfg.fd and (stage / "windows.parquet").exists():

@@ -44,6 +44,7 @@ def test_the_files_and_columns_of_a_plain_run(flight):
     assert rec["status"] == "ok" and rec["shards"]["count"] == 2 and rec["shards"]["seams_s"] == [SEAM_S]
     assert rec["shards"]["warmup_s"] == 10.0 and rec["shards"]["joined_at_seams"][0] > 0
     assert rec["frames"] == json.loads((seq / "run.json").read_text())["frames"]
+    assert rec["road_frame"] == json.loads((seq / "run.json").read_text())["road_frame"]  # the flight's first frame's
     assert not (d / "sh.partial").exists()
     # frames renumbered to the flight's index
     assert pl.read_parquet(sh / "frames.parquet")["frame"].to_list() == pl.read_parquet(seq / "frames.parquet")["frame"].to_list()
