@@ -386,8 +386,7 @@ def _run(a) -> int:
     sc = rec.get("scale_check") or {}
     if sc.get("verdict") == "suspect":
         print(f"harpy run: warning: {a.out}: the ground resolution looks wrong: {sc['message']}", file=sys.stderr)
-    if (rec.get("road_frame") or {}).get("warning"):
-        print(f"harpy run: warning: {a.out}: {rec['road_frame']['warning']}", file=sys.stderr)
+    _road_frame_warning(rec, a.out)
     for d in rec.get("input_damage", []):
         print(f"harpy run: warning: {a.log}: damaged at bytes {d['start']}-{d['end']} ({d['reason']}); no message "
               "was lost there", file=sys.stderr)
@@ -439,11 +438,16 @@ def _run_sharded(a) -> int:
         msg += (f"; FD best fit {fd['best']}: free-flow {fd['free_flow_speed_kmh']:.1f} km/h, capacity "
                 f"{fd['capacity_vph']:.0f} veh/h at {fd['critical_density_vpkm']:.1f} veh/km")
     print(msg)
-    if (rec.get("road_frame") or {}).get("warning"):
-        print(f"harpy run: warning: {a.out}: {rec['road_frame']['warning']}", file=sys.stderr)
+    _road_frame_warning(rec, a.out)
     for topic, schema in sorted(rec["unknown_topics"].items()):
         print(f"harpy run: {a.log}: unknown topic {escape(topic)} ({escape(schema)}) ignored", file=sys.stderr)
     return 0
+
+
+def _road_frame_warning(rec: dict, out) -> None:
+    """``harpy run``'s line where run.json's road frame does not line up with the road the tracks drove."""
+    if (rec.get("road_frame") or {}).get("warning"):
+        print(f"harpy run: warning: {out}: {rec['road_frame']['warning']}", file=sys.stderr)
 
 
 def _fd(a) -> int:

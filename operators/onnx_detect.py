@@ -35,7 +35,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from harpy.schemas.messages import Detections, GeoFrame
+from harpy.schemas.messages import Detections, GeoFrame, bounds_in, box_corners, turn_matrix
 from harpy.schemas.truth import CLASSES
 from harpy.streams.errors import BadInput
 from harpy.streams.validate import MAX_FRAME_PX, MAX_GSD_M, MIN_GSD_M, Limit, check, checked, escape, shown
@@ -591,8 +591,7 @@ class OnnxDetector:
         mapped back to ``img``'s pixels, scores, classes); a box whose centre is off the image is dropped.
         The canvas has up to twice the image's pixels (at 45 degrees): so much more time."""
         h, w = img.shape[:2]
-        a = np.radians(turn_deg)
-        R = np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])
+        R = turn_matrix(turn_deg)
         corners = np.array([[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]]) @ R.T
         lo = np.floor(corners.min(0))
         cw, ch = (int(v) for v in np.ceil(corners.max(0) - lo))
@@ -603,8 +602,7 @@ class OnnxDetector:
         turned = cv2.warpAffine(img, M_idx, (cw, ch), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                                 borderValue=tuple(int(c) for c in fill))
         boxes, scores, cls = self.detect(turned, scale)
-        c4 = np.stack([boxes[:, [0, 1]], boxes[:, [2, 1]], boxes[:, [2, 3]], boxes[:, [0, 3]]], 1).reshape(-1, 2)
-        fr = ((c4 - shift) @ R).reshape(-1, 4, 2)  # R is orthonormal: its inverse is its transpose
+        fr = ((box_corners(boxes).reshape(-1, 2) - shift) @ R).reshape(-1, 4, 2)  # R orthonormal: inverse = transpose
         c = fr.mean(1)
         inside = (c[:, 0] >= 0) & (c[:, 0] <= w) & (c[:, 1] >= 0) & (c[:, 1] <= h)
         return fr[inside], scores[inside], cls[inside]
@@ -621,9 +619,5 @@ class OnnxDetector:
         fr, scores, cls = self.detect_turned(img, float(np.degrees(np.arctan2(L[0, 1], L[0, 0]))),
                                              self.scale_for(ctx.gsd_m))
         xyxy = np.clip(np.concatenate([fr.min(1), fr.max(1)], 1), 0, [w, h, w, h]) if len(fr) else np.zeros((0, 4))
-
-        def boxes_in(A):
-            p = (fr.reshape(-1, 2) @ A[:, :2].T + A[:, 2]).reshape(-1, 4, 2)
-            return np.concatenate([p.min(1), p.max(1)], 1) if len(p) else np.zeros((0, 4))
-        return Detections(ctx=ctx, xyxy=xyxy, xyxy_ref=boxes_in(ctx.A_ref), score=scores, cls=cls,
-                          xyxy_road=boxes_in(road.A_ref))
+        return Detections(ctx=ctx, xyxy=xyxy, xyxy_ref=bounds_in(fr, ctx.A_ref), score=scores, cls=cls,
+                          xyxy_road=bounds_in(fr, road.A_ref))

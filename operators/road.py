@@ -1079,21 +1079,18 @@ class Logic:
         cut = (x0 < 1) | (y0 < 1) | (x1 > W - 1) | (y1 > H - 1) | ~tr.measured
         return np.where(cut, np.nan, length), np.where(cut, np.nan, width)
 
-    def _oversize(self, ex: np.ndarray, ey: np.ndarray, vx: np.ndarray | None = None,
-                  vy: np.ndarray | None = None, angle_deg: float | None = None) -> np.ndarray:
+    def _oversize(self, ex: np.ndarray, ey: np.ndarray, vx: np.ndarray, vy: np.ndarray, angle_deg: float) -> np.ndarray:
         """Boxes no vehicle fills: across the road wider than ``max_width_m`` or along it longer than
         ``max_length_m`` (a road within 15 degrees of an image axis: the box is the footprint), else
         larger than the axis-aligned box of a vehicle of those sizes at the road's angle. Near an image
         axis a track moving at 5 km/h or more along the other image axis (a cross street's vehicle at a
         junction) is measured along and across its own travel, not the road's."""
         cfg = self.cfg
-        a = self.st.model.angle_deg if angle_deg is None else angle_deg  # the road's angle to the boxes' axes
-        c, s = abs(math.cos(math.radians(a))), abs(math.sin(math.radians(a)))
-        if near_image_axis(a):
+        c, s = abs(math.cos(math.radians(angle_deg))), abs(math.sin(math.radians(angle_deg)))
+        if near_image_axis(angle_deg):  # the road's angle to the boxes' axes (_extents)
             along_x = np.full(len(ex), c >= s)  # the road along the image's x axis, or its y axis
-            if vx is not None:
-                moving = np.hypot(vx, vy) >= 5.0 / 3.6
-                along_x = np.where(moving, np.abs(vx) >= np.abs(vy), along_x)
+            moving = np.hypot(vx, vy) >= 5.0 / 3.6
+            along_x = np.where(moving, np.abs(vx) >= np.abs(vy), along_x)
             along, across = np.where(along_x, ex, ey), np.where(along_x, ey, ex)
             return (across > cfg.max_width_m) | (along > cfg.max_length_m)
         L, w = cfg.max_length_m, cfg.max_width_m

@@ -118,6 +118,26 @@ class RoadModel:
     learned: bool
 
 
+def turn_matrix(deg: float) -> np.ndarray:
+    """2x2 linear part of a turn by ``deg`` as :func:`cv2.getRotationMatrix2D` takes it (counter-clockwise
+    on the screen, image y down)."""
+    a = np.radians(deg)
+    return np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])
+
+
+def box_corners(xyxy: np.ndarray) -> np.ndarray:
+    """(N, 4, 2) corners of boxes (N, 4) x0 y0 x1 y1: top-left, top-right, bottom-right, bottom-left."""
+    return np.stack([xyxy[:, [0, 1]], xyxy[:, [2, 1]], xyxy[:, [2, 3]], xyxy[:, [0, 3]]], 1)
+
+
+def bounds_in(corners: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """(N, 4) boxes holding the (N, 4, 2) ``corners`` mapped by the 2x3 affine ``A``."""
+    if not len(corners):
+        return np.zeros((0, 4))
+    p = (corners.reshape(-1, 2) @ A[:, :2].T + A[:, 2]).reshape(-1, 4, 2)
+    return np.concatenate([p.min(1), p.max(1)], 1)
+
+
 @dataclass(frozen=True, eq=False)
 class FrameContext:
     """What the pipeline knows about one frame's geometry.
@@ -183,11 +203,7 @@ class FrameContext:
 
     def boxes_to_ref(self, xyxy: np.ndarray) -> np.ndarray:
         """Frame-pixel boxes (N, 4) to the reference boxes that hold their mapped corners (N, 4)."""
-        if not len(xyxy):
-            return np.zeros((0, 4))
-        corners = np.stack([xyxy[:, [0, 1]], xyxy[:, [2, 1]], xyxy[:, [2, 3]], xyxy[:, [0, 3]]], 1).reshape(-1, 2)
-        ref = (corners @ self.A_ref[:, :2].T + self.A_ref[:, 2]).reshape(-1, 4, 2)
-        return np.concatenate([ref.min(1), ref.max(1)], 1)
+        return bounds_in(box_corners(xyxy), self.A_ref)
 
     def ref_to_frame(self, ref: np.ndarray) -> np.ndarray:
         Mi = self.ref_inverse()
@@ -195,8 +211,7 @@ class FrameContext:
 
     def turn(self) -> np.ndarray:
         """2x2 linear part of the turn by ``turn_deg`` (reference pixels about the centre to road-frame pixels)."""
-        a = np.radians(self.turn_deg)
-        return np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])
+        return turn_matrix(self.turn_deg)
 
     def turned(self) -> "FrameContext":
         """This frame's context with the road frame as its reference: ``A_ref`` then takes frame pixels to

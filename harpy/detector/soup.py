@@ -16,18 +16,14 @@ Needs the optional ``train`` extra (onnx, torch).
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from harpy.folders import sha256_file
 from harpy.streams.errors import BadInput
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def soup(a_path: Path, b_path: Path, weight: float, out: Path) -> dict:
@@ -56,8 +52,8 @@ def soup(a_path: Path, b_path: Path, weight: float, out: Path) -> dict:
             x = aw[t.name]
             mixed = ((1.0 - weight) * x.astype(np.float64) + weight * bw[t.name].astype(np.float64)).astype(x.dtype)
             t.CopyFrom(numpy_helper.from_array(mixed, t.name))
-    record = {"soup": {"a": Path(a_path).name, "a_sha256": _sha256(a_path), "b": Path(b_path).name,
-                       "b_sha256": _sha256(b_path), "weight": weight}}
+    record = {"soup": {"a": Path(a_path).name, "a_sha256": sha256_file(a_path), "b": Path(b_path).name,
+                       "b_sha256": sha256_file(b_path), "weight": weight}}
     for key, m in (("a_train", a), ("b_train", b)):  # each one's own training run, for the record
         meta = {p.key: p.value for p in m.metadata_props if p.key == "train"}
         if "train" in meta:
